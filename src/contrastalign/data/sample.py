@@ -1,0 +1,192 @@
+"""The ``Sample``: one multi-sensor keyframe, in NumPy, in the LiDAR frame.
+
+Every data source (the synthetic world, the nuScenes reader) produces ``Sample`` objects, every
+transform maps ``Sample -> Sample``, and ``collate`` turns a list of them into a torch ``Batch``.
+
+Frames and conventions (see ``geometry/transforms.py`` and ``geometry/boxes.py``):
+- ``points`` and ``boxes`` are in the LiDAR frame *after* any LiDAR augmentation; ``lidar_aug``
+  is that augmentation, so ``lidar_aug @ original_lidar_point = points``.
+- ``cam2lidar[i]`` maps camera ``i`` (OpenCV frame) to the *original* (un-augmented) LiDAR
+  frame, as BEVFusion's ``camera2lidar``; the model applies ``lidar_aug`` after it.
+- ``post_rot[i]`` (3, 3) and ``post_trans[i]`` (3,) map original pixel coordinates to
+  augmented ones: ``[u', v', 1] = post_rot @ [u, v, 1] + post_trans`` (BEVFusion's
+  ``img_aug_matrix``, split).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from contrastalign.classes import CAMERAS, CLASSES
+
+__all__ = ["Sample", "SampleError"]
+
+NUM_CAMERAS = 6
+POINT_DIM = 5  # x, y, z, intensity, ring
+
+
+class SampleError(ValueError):
+    """A sample failed validation; the message names the sample and the field."""
+
+
+def _eye_stack(n: int, d: int) -> np.ndarray:
+    return np.tile(np.eye(d, dtype=np.float64), (n, 1, 1))
+
+
+@dataclass
+class Sample:
+    """One keyframe. Shapes: N points, M boxes, 6 cameras of H x W pixels.
+
+    Attributes:
+        points: (N, 5) float32, (x, y, z, intensity, ring) in the LiDAR frame.
+        images: (6, H, W, 3) uint8 RGB, cameras in ``cam_names`` order.
+        cam_names: the 6 camera names (``classes.CAMERAS`` order).
+        intrinsics: (6, 3, 3) float64 pinhole matrices for the images as stored in ``images``
+            before ``post_rot``/``post_trans`` (i.e. for the un-augmented pixel grid).
+        cam2lidar: (6, 4, 4) float64 camera -> (un-augmented) LiDAR frame.
+        cam_timestamps: (6,) int64 microseconds.
+        lidar2ego: (4, 4) float64.
+        ego2global: (4, 4) float64, the ego pose at the LiDAR timestamp.
+        boxes: (M, 9) float64 ``(x, y, z, l, w, h, yaw, vx, vy)``; velocity may be NaN.
+        labels: (M,) int64 indices into ``classes.CLASSES``.
+        attributes: (M,) int64 indices into ``classes.ATTRIBUTES``, -1 for none.
+        instance_ids: (M,) int64, stable across the frames of a scene.
+        num_lidar_pts: (M,) int64 LiDAR points inside each box (0-point boxes are kept here and
+            dropped by the evaluation, as nuScenes does).
+        timestamp: int microseconds (LiDAR).
+        scene: scene name.
+        token: unique sample id.
+        night: lighting flag, for the day/night breakdown.
+        post_rot, post_trans: (6, 3, 3), (6, 3) image augmentation, identity by default.
+        lidar_aug: (4, 4) LiDAR augmentation, identity by default.
+        image_valid: (6,) bool; False where an image was missing and zero-filled.
+        num_lidar_pts_radar: (M,) int64 radar points (nuScenes only, zeros otherwise); the
+            devkit drops GT with zero LiDAR *and* radar points.
+    """
+
+    points: np.ndarray
+    images: np.ndarray
+    cam_names: tuple[str, ...]
+    intrinsics: np.ndarray
+    cam2lidar: np.ndarray
+    cam_timestamps: np.ndarray
+    lidar2ego: np.ndarray
+    ego2global: np.ndarray
+    boxes: np.ndarray
+    labels: np.ndarray
+    attributes: np.ndarray
+    instance_ids: np.ndarray
+    num_lidar_pts: np.ndarray
+    timestamp: int
+    scene: str
+    token: str
+    night: bool = False
+    post_rot: np.ndarray = field(default_factory=lambda: _eye_stack(NUM_CAMERAS, 3))
+    post_trans: np.ndarray = field(default_factory=lambda: np.zeros((NUM_CAMERAS, 3)))
+    lidar_aug: np.ndarray = field(default_factory=lambda: np.eye(4))
+    image_valid: np.ndarray = field(default_factory=lambda: np.ones(NUM_CAMERAS, dtype=bool))
+    num_radar_pts: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        self._coerce()
+        self.validate()
+
+    # ------------------------------------------------------------------ helpers
+    def _coerce(self) -> None:
+        self.points = np.ascontiguousarray(self.points, dtype=np.float32)
+        self.images = np.ascontiguousarray(self.images)
+        self.cam_names = tuple(self.cam_names)
+        for name in ("intrinsics", "cam2lidar", "lidar2ego", "ego2global", "post_rot", "post_trans", "lidar_aug"):
+            setattr(self, name, np.asarray(getattr(self, name), dtype=np.float64))
+        self.cam_timestamps = np.asarray(self.cam_timestamps, dtype=np.int64)
+        self.boxes = np.asarray(self.boxes, dtype=np.float64).reshape(-1, 9)
+        for name in ("labels", "attributes", "instance_ids", "num_lidar_pts"):
+            setattr(self, name, np.asarray(getattr(self, name), dtype=np.int64).reshape(-1))
+        if self.num_radar_pts is None:
+            self.num_radar_pts = np.zeros(len(self.boxes), dtype=np.int64)
+        self.num_radar_pts = np.asarray(self.num_radar_pts, dtype=np.int64).reshape(-1)
+        self.image_valid = np.asarray(self.image_valid, dtype=bool).reshape(-1)
+        self.timestamp = int(self.timestamp)
+        self.night = bool(self.night)
+
+    def _fail(self, field_name: str, msg: str) -> None:
+        raise SampleError(f"sample {self.token!r} (scene {self.scene!r}): field '{field_name}' {msg}")
+
+    def _shape(self, name: str, expected: tuple) -> None:
+        arr = getattr(self, name)
+        ok = arr.ndim == len(expected) and all(e is None or e == s for e, s in zip(expected, arr.shape))
+        if not ok:
+            shown = tuple("*" if e is None else e for e in expected)
+            self._fail(name, f"has shape {arr.shape}, expected {shown}")
+
+    def validate(self) -> None:
+        """Check shapes, dtypes, finiteness and invertible calibration. Raises ``SampleError``."""
+        n_cam = NUM_CAMERAS
+        self._shape("points", (None, 5))
+        if not np.all(np.isfinite(self.points)):
+            bad = int((~np.isfinite(self.points)).any(1).sum())
+            self._fail("points", f"has {bad} non-finite rows; drop them before building the Sample")
+        self._shape("images", (n_cam, None, None, 3))
+        if self.images.dtype != np.uint8:
+            self._fail("images", f"has dtype {self.images.dtype}, expected uint8")
+        if len(self.cam_names) != n_cam:
+            self._fail("cam_names", f"has {len(self.cam_names)} names, expected {n_cam}")
+        self._shape("intrinsics", (n_cam, 3, 3))
+        self._shape("cam2lidar", (n_cam, 4, 4))
+        self._shape("cam_timestamps", (n_cam,))
+        self._shape("lidar2ego", (4, 4))
+        self._shape("ego2global", (4, 4))
+        self._shape("post_rot", (n_cam, 3, 3))
+        self._shape("post_trans", (n_cam, 3))
+        self._shape("lidar_aug", (4, 4))
+        self._shape("image_valid", (n_cam,))
+        for name in ("intrinsics", "cam2lidar", "lidar2ego", "ego2global", "post_rot", "post_trans", "lidar_aug"):
+            if not np.all(np.isfinite(getattr(self, name))):
+                self._fail(name, "has non-finite entries")
+        for i, cam in enumerate(self.cam_names):
+            for name in ("intrinsics", "cam2lidar", "post_rot"):
+                M = getattr(self, name)[i]
+                det = float(np.linalg.det(M))
+                if not abs(det) > 1e-12 * max(float(np.abs(M).max()), 1e-12) ** M.shape[0]:
+                    self._fail(name, f"for {cam} is not invertible (det={det:.3g}); check its calibration")
+        for name in ("lidar2ego", "ego2global", "lidar_aug"):
+            if abs(float(np.linalg.det(getattr(self, name)))) < 1e-12:
+                self._fail(name, "is not invertible; check the calibration")
+        m = len(self.boxes)
+        if not np.all(np.isfinite(self.boxes[:, :7])):
+            self._fail("boxes", "has non-finite position, size or yaw (only velocity may be NaN)")
+        if m and np.any(self.boxes[:, 3:6] <= 0):
+            self._fail("boxes", "has non-positive sizes")
+        for name in ("labels", "attributes", "instance_ids", "num_lidar_pts", "num_radar_pts"):
+            if len(getattr(self, name)) != m:
+                self._fail(name, f"has length {len(getattr(self, name))}, expected {m} (one per box)")
+        if m and (self.labels.min() < 0 or self.labels.max() >= len(CLASSES)):
+            self._fail("labels", f"must lie in [0, {len(CLASSES)})")
+
+    # ------------------------------------------------------------------ API
+    @property
+    def image_size(self) -> tuple[int, int]:
+        """(H, W) of the images."""
+        return int(self.images.shape[1]), int(self.images.shape[2])
+
+    @property
+    def lidar2global(self) -> np.ndarray:
+        """(4, 4) LiDAR (un-augmented) -> global."""
+        return self.ego2global @ self.lidar2ego
+
+    @property
+    def ego_xy(self) -> np.ndarray:
+        """(2,) ego position in the *LiDAR* frame (for the metric's ego distance), un-augmented."""
+        ego_in_lidar = np.linalg.inv(self.lidar2ego) @ np.array([0.0, 0.0, 0.0, 1.0])
+        return ego_in_lidar[:2]
+
+    def replace(self, **changes) -> Sample:
+        """A validated copy with some fields replaced."""
+        return dataclasses.replace(self, **changes)
+
+    @staticmethod
+    def default_cam_names() -> tuple[str, ...]:
+        return CAMERAS

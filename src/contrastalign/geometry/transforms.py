@@ -1,0 +1,148 @@
+"""Rigid transforms, projection and quaternion helpers.
+
+Conventions (used everywhere in the project):
+- A rigid transform is a (4, 4) homogeneous matrix ``T_a2b`` that maps points in frame ``a``
+  to frame ``b``: ``p_b = T_a2b @ [p_a, 1]``.
+- Quaternions are ``(w, x, y, z)``, as in nuScenes and pyquaternion.
+- Yaw is the rotation about +z, 0 along +x, counter-clockwise positive.
+- Camera frames are OpenCV: x right, y down, z forward. ``K`` is (3, 3).
+
+Functions take NumPy arrays. Shapes broadcast over leading dimensions where stated.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "make_transform",
+    "invert_rigid",
+    "transform_points",
+    "rotation_z",
+    "quat_to_matrix",
+    "matrix_to_quat",
+    "quat_to_yaw",
+    "yaw_to_quat",
+    "matrix_to_yaw",
+    "project_to_image",
+    "check_invertible",
+]
+
+
+def make_transform(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation and (3,) translation -> (4, 4) homogeneous transform (float64)."""
+    T = np.eye(4, dtype=np.float64)
+    T[:3, :3] = np.asarray(rotation, dtype=np.float64)
+    T[:3, 3] = np.asarray(translation, dtype=np.float64)
+    return T
+
+
+def invert_rigid(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid (..., 4, 4) transform, using R^T rather than a general inverse."""
+    T = np.asarray(T, dtype=np.float64)
+    R = T[..., :3, :3]
+    t = T[..., :3, 3]
+    Rt = np.swapaxes(R, -1, -2)
+    out = np.zeros_like(T)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3] = -np.einsum("...ij,...j->...i", Rt, t)
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply a (4, 4) transform to (N, 3) points -> (N, 3), in the points' dtype."""
+    points = np.asarray(points)
+    T = np.asarray(T, dtype=np.float64)
+    out = points[:, :3].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+    return out.astype(points.dtype if np.issubdtype(points.dtype, np.floating) else np.float64)
+
+
+def rotation_z(yaw: float | np.ndarray) -> np.ndarray:
+    """Rotation about +z: scalar -> (3, 3); (N,) -> (N, 3, 3)."""
+    yaw = np.asarray(yaw, dtype=np.float64)
+    c, s = np.cos(yaw), np.sin(yaw)
+    z, o = np.zeros_like(yaw), np.ones_like(yaw)
+    R = np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+    return R
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Unit quaternion (..., 4) as (w, x, y, z) -> rotation (..., 3, 3). Normalises first."""
+    q = np.asarray(q, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    R = np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+    return R
+
+
+def matrix_to_quat(R: np.ndarray) -> np.ndarray:
+    """Rotation (3, 3) -> unit quaternion (4,) (w, x, y, z) with w >= 0 (Shepperd's method)."""
+    R = np.asarray(R, dtype=np.float64)
+    tr = np.trace(R)
+    if tr > 0:
+        s = np.sqrt(tr + 1.0) * 2
+        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
+        q = np.array([(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s])
+    elif R[1, 1] > R[2, 2]:
+        s = np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
+        q = np.array([(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s])
+    else:
+        s = np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
+        q = np.array([(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s])
+    q = q / np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
+def matrix_to_yaw(R: np.ndarray) -> np.ndarray:
+    """Yaw of the rotated x-axis projected on the xy-plane: (..., 3, 3) -> (...)."""
+    R = np.asarray(R, dtype=np.float64)
+    return np.arctan2(R[..., 1, 0], R[..., 0, 0])
+
+
+def quat_to_yaw(q: np.ndarray) -> np.ndarray:
+    """Quaternion (..., 4) -> yaw (...), as the devkit's ``quaternion_yaw`` (x-axis heading)."""
+    return matrix_to_yaw(quat_to_matrix(q))
+
+
+def yaw_to_quat(yaw: float | np.ndarray) -> np.ndarray:
+    """Yaw about +z -> quaternion (..., 4) (w, x, y, z)."""
+    yaw = np.asarray(yaw, dtype=np.float64)
+    return np.stack([np.cos(yaw / 2), np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2)], -1)
+
+
+def project_to_image(points_cam: np.ndarray, K: np.ndarray, eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+    """Pinhole projection of (N, 3) camera-frame points.
+
+    Returns ``(uv, depth)``: (N, 2) pixel coordinates (u right, v down, pixel centres at
+    integer + 0.5 is *not* assumed: u = fx x/z + cx as in OpenCV/nuScenes) and (N,) depth z.
+    Points with z <= eps get uv = nan.
+    """
+    points_cam = np.asarray(points_cam, dtype=np.float64)
+    K = np.asarray(K, dtype=np.float64)
+    z = points_cam[:, 2]
+    p = points_cam @ K.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = p[:, :2] / z[:, None]
+    uv[z <= eps] = np.nan
+    return uv, z
+
+
+def check_invertible(M: np.ndarray, what: str, tol: float = 1e-9) -> None:
+    """Raise ``ValueError`` naming ``what`` if a square matrix is singular or not finite."""
+    M = np.asarray(M, dtype=np.float64)
+    if not np.all(np.isfinite(M)):
+        raise ValueError(f"{what} has non-finite entries: {M.tolist()}")
+    det = float(np.linalg.det(M))
+    scale = float(np.abs(M).max()) ** M.shape[-1] if M.size else 1.0
+    if abs(det) <= tol * max(scale, 1e-300):
+        raise ValueError(f"{what} is not invertible (det={det:.3g}); check the calibration it came from")

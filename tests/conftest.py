@@ -1,0 +1,26 @@
+"""Shared test fixtures.
+
+The real nuScenes frames live outside the repository, in ``../shared/data/nuscenes-mini2``
+(relative to the repository root). Tests that need them use the ``nusc_mini2`` fixture, which
+skips with a clear reason when the folder is absent. Never copy those files into the repo.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+NUSC_MINI2 = Path(os.environ.get("CONTRASTALIGN_NUSC_MINI2", REPO_ROOT.parent / "shared" / "data" / "nuscenes-mini2"))
+
+
+@pytest.fixture(scope="session")
+def nusc_mini2() -> Path:
+    if not (NUSC_MINI2 / "v1.0-mini").is_dir():
+        pytest.skip(
+            f"real nuScenes frames not found at {NUSC_MINI2} "
+            "(set CONTRASTALIGN_NUSC_MINI2 or place ../shared/data/nuscenes-mini2 beside the repo)"
+        )
+    return NUSC_MINI2
