@@ -4,11 +4,14 @@ Hydra checks every override against these dataclasses: an unknown key or a value
 type fails at composition, naming the key. Each group option's YAML starts with
 ``defaults: [<name>_schema, _self_]`` so that the option is typed by its dataclass.
 
-Group schemas live beside this file, one module per area, each with a ``register(cs)``.
+Group schemas live beside this file, one module per area, each with a ``register(cs)`` that
+``register_configs`` discovers.
 """
 
 from __future__ import annotations
 
+import importlib
+import pkgutil
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -46,6 +49,15 @@ class ImageConfig:
 @dataclass
 class Config:
     data: Any = MISSING
+    # Model parts and engine groups; each option is typed by its own schema (see register()).
+    backbone: Any = None
+    view_transform: Any = None
+    lidar: Any = None
+    fusion: Any = None
+    head: Any = None
+    noise: Any = None
+    trainer: Any = None
+    logger: Any = None
     grid: GridConfig = field(default_factory=GridConfig)
     image: ImageConfig = field(default_factory=ImageConfig)
     # ContrastAlign knobs, interpolated by the fusion configs.
@@ -60,6 +72,11 @@ def register_configs() -> None:
     """Register the schema of the top-level config and of every group option (idempotent)."""
     cs = ConfigStore.instance()
     cs.store(name="config_schema", node=Config)
-    from contrastalign.config import data as data_schema
+    # Every module of this package that defines ``register(cs)`` registers its group schemas.
+    import contrastalign.config as pkg
 
-    data_schema.register(cs)
+    for info in pkgutil.iter_modules(pkg.__path__):
+        module = importlib.import_module(f"{pkg.__name__}.{info.name}")
+        register = getattr(module, "register", None)
+        if callable(register):
+            register(cs)
