@@ -24,3 +24,9 @@ def nusc_mini2() -> Path:
             "(set CONTRASTALIGN_NUSC_MINI2 or place ../shared/data/nuscenes-mini2 beside the repo)"
         )
     return NUSC_MINI2
+
+
+# Tests import hand-built inputs from tests/factories.py.
+import sys  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -14,9 +14,12 @@ class AugmentConfig:
     """
 
     enabled: bool = True
-    # Image. ``resize_lim`` is relative to the size that fits the model input; BEVFusion's
-    # absolute [0.38, 0.55] on 900x1600 nuScenes equals about [0.79, 1.15] of the 0.48 fit.
+    # Image. Resize factors are relative to the width-fit scale (model width / source width).
+    # BEVFusion on 900x1600 nuScenes -> 256x704 (fit 0.44): train [0.38, 0.55] = [0.864, 1.25]
+    # relative, test 0.48 = 1.09 relative (conf/data/nuscenes.yaml sets those). The synthetic
+    # world renders at the model size, so its test resize is 1.0 and the range is narrower.
     resize_lim: list[float] = field(default_factory=lambda: [0.94, 1.11])
+    test_resize: float = 1.0
     bot_pct_lim: list[float] = field(default_factory=lambda: [0.0, 0.0])
     rot_lim_deg: list[float] = field(default_factory=lambda: [-5.4, 5.4])
     image_flip: bool = True

@@ -1,0 +1,66 @@
+"""``contrastalign-viz``: write a rerun recording of N samples from any data config.
+
+    contrastalign-viz data=synthetic n=4 out=viz.rrd
+    contrastalign-viz data=nuscenes data.root=../shared/data/nuscenes-mini2 data.version=v1.0-mini n=2 out=nus.rrd
+
+``n``, ``out`` and ``split`` are this tool's arguments; every other argument is a Hydra
+override of the main config (validated by its schema). View with ``rerun viz.rrd``.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from tqdm import tqdm
+
+from contrastalign.config.compose import ConfigError, compose_config
+
+OWN_ARGS = {"n": "4", "out": "viz.rrd", "split": "val"}
+
+
+def parse_args(argv: list[str]) -> tuple[dict[str, str], list[str]]:
+    own, overrides = dict(OWN_ARGS), []
+    for a in argv:
+        key = a.split("=", 1)[0]
+        if "=" in a and key in OWN_ARGS:
+            own[key] = a.split("=", 1)[1]
+        else:
+            overrides.append(a)
+    return own, overrides
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if any(a in ("-h", "--help") for a in argv):
+        print(__doc__)
+        return 0
+    own, overrides = parse_args(argv)
+    try:
+        n = int(own["n"])
+    except ValueError:
+        print(f"contrastalign-viz: n must be an integer, got {own['n']!r}", file=sys.stderr)
+        return 2
+    try:
+        cfg = compose_config(overrides)
+    except ConfigError as e:
+        print(f"contrastalign-viz: {e}", file=sys.stderr)
+        return 2
+    from contrastalign.data.dataset import build_dataset
+    from contrastalign.viz.rerun import RerunRecorder
+
+    try:
+        dataset = build_dataset(cfg, own["split"], train=False)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"contrastalign-viz: {e}", file=sys.stderr)
+        return 2
+    n = min(n, len(dataset))
+    rec = RerunRecorder(own["out"])
+    for i in tqdm(range(n), desc="samples", unit="sample"):
+        rec.log_sample(dataset[i], frame=i)
+    rec.close()
+    print(f"wrote {n} samples to {own['out']}  (view: rerun {own['out']})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,84 @@
+"""A torch ``Dataset`` over a ``SampleSource``: corruption (eval), then transforms.
+
+Randomness is derived from ``(seed, epoch, index)``, so a sample's augmentation does not depend
+on the worker that loads it, and a resumed run sees the same augmentations.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import torch.utils.data
+
+from contrastalign.data.sample import Sample
+from contrastalign.data.source import SampleSource
+from contrastalign.data.transforms import SampleTransform
+
+__all__ = ["DetectionDataset", "build_source", "build_dataset"]
+
+# (source, index) -> Sample: e.g. a misalignment corruption (data/misalign.py).
+Corruption = Callable[[SampleSource, int], Sample]
+
+
+class DetectionDataset(torch.utils.data.Dataset):
+    """Samples of one split, corrupted (optionally) and transformed.
+
+    Args:
+        source: the data source (synthetic world, nuScenes reader).
+        transform: resize/crop and, in training, augmentation.
+        seed: base seed for augmentation.
+        corruption: optional ``(source, index) -> Sample`` applied before the transform; it
+            replaces ``source[index]`` (misalignment: corrupt calibration or lag a modality).
+    """
+
+    def __init__(
+        self,
+        source: SampleSource,
+        transform: SampleTransform | None = None,
+        seed: int = 0,
+        corruption: Corruption | None = None,
+    ):
+        self.source = source
+        self.transform = transform
+        self.seed = int(seed)
+        self.corruption = corruption
+        # Set by the trainer before each epoch's iterator is created (workers are re-forked
+        # per epoch, so they see it).
+        self.epoch = 0
+
+    def __len__(self) -> int:
+        return len(self.source)
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __getitem__(self, index: int) -> Sample:
+        index = int(index)
+        sample = self.corruption(self.source, index) if self.corruption is not None else self.source[index]
+        if self.transform is not None:
+            rng = np.random.default_rng([self.seed, self.epoch, index, 0xA06])
+            sample = self.transform(sample, rng)
+        return sample
+
+
+def build_source(data_cfg, split: str) -> SampleSource:
+    """The data source named by ``data_cfg.name`` (``synthetic`` or ``nuscenes``)."""
+    name = str(data_cfg.name)
+    if name == "synthetic":
+        from contrastalign.data.synthetic import SyntheticSource
+
+        return SyntheticSource(data_cfg, split)
+    if name == "nuscenes":
+        from contrastalign.data.nuscenes import NuScenesSource
+
+        return NuScenesSource.from_config(data_cfg, split)
+    raise ValueError(f"unknown data source '{name}'; expected 'synthetic' or 'nuscenes' (data=...)")
+
+
+def build_dataset(cfg, split: str, train: bool | None = None, corruption: Corruption | None = None) -> DetectionDataset:
+    """Dataset for ``split`` from the composed config (``cfg.data``, ``cfg.image``, ``cfg.seed``)."""
+    train = (split == "train") if train is None else train
+    source = build_source(cfg.data, split)
+    transform = SampleTransform((cfg.image.height, cfg.image.width), train=train, augment=cfg.data.augment)
+    return DetectionDataset(source, transform, seed=int(cfg.seed), corruption=corruption)

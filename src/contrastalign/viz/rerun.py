@@ -1,0 +1,225 @@
+"""rerun recordings: LiDAR, cameras, boxes, BEV maps, instance matches and loss curves.
+
+Entity layout (fixed; tests and the default blueprint rely on it):
+
+- ``world``                     the LiDAR frame (right-handed, z up); class colours as an
+                                ``AnnotationContext``
+- ``world/lidar``               points, coloured by height
+- ``world/cams/<CAM>``          camera pose (``cam2lidar``), ``Pinhole`` and ``Image``
+- ``world/gt``                  GT boxes (class colours, labels)
+- ``world/pred``                predicted boxes (class colours, "class score" labels)
+- ``world/instances/...``       ContrastAlign instance matches (see ``log_instances``)
+- ``bev/<name>``                BEV maps as images (camera, lidar, fused, heatmap)
+- ``train/<loss>``, ``eval/<metric>``  scalars
+
+Timelines: ``step`` (training) and ``frame`` (evaluation frames).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from contrastalign.classes import CAMERAS, CLASS_COLORS, CLASSES
+
+__all__ = ["RerunRecorder", "default_blueprint", "camera_image_from_camera"]
+
+
+def default_blueprint(cam_names=CAMERAS, bev_names=("camera", "lidar", "fused", "heatmap")) -> rrb.Blueprint:
+    """3-D view of the LiDAR frame, the 6 cameras with boxes projected, BEV maps, loss curves."""
+    cams = [rrb.Spatial2DView(origin=f"world/cams/{c}", name=c, contents=["$origin/**", "world/**"]) for c in cam_names]
+    bevs = [rrb.Spatial2DView(origin=f"bev/{b}", name=f"BEV {b}") for b in bev_names]
+    return rrb.Blueprint(
+        rrb.Vertical(
+            rrb.Horizontal(
+                rrb.Spatial3DView(origin="world", name="LiDAR frame"),
+                rrb.Grid(*cams, grid_columns=3),
+                column_shares=[1, 1],
+            ),
+            rrb.Horizontal(
+                rrb.Grid(*bevs, grid_columns=4),
+                rrb.TimeSeriesView(origin="train", name="losses"),
+                column_shares=[2, 1],
+            ),
+            row_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+def camera_image_from_camera(K: np.ndarray, post_rot: np.ndarray, post_trans: np.ndarray) -> np.ndarray:
+    """(3, 3) pinhole matrix of the *augmented* image: ``[post_rot_2x2 | post_trans] @ K``."""
+    A = np.eye(3)
+    A[:2, :2] = post_rot[:2, :2]
+    A[:2, 2] = post_trans[:2]
+    return A @ K
+
+
+def _yaw_quaternions_xyzw(yaw: np.ndarray) -> np.ndarray:
+    yaw = np.asarray(yaw, dtype=np.float64)
+    return np.stack([np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2), np.cos(yaw / 2)], -1)
+
+
+def _height_colours(z: np.ndarray) -> np.ndarray:
+    t = np.clip((z + 2.5) / 5.0, 0, 1)
+    return (np.stack([t, 1 - np.abs(2 * t - 1), 1 - t], -1) * 255).astype(np.uint8)
+
+
+def _to_uint8_image(a: np.ndarray) -> np.ndarray:
+    """A BEV map (H, W) or (C, H, W) -> (H, W, 3) uint8, rows = y flipped so +y is up."""
+    a = np.asarray(a, dtype=np.float32)
+    if a.ndim == 3:
+        a = np.abs(a).mean(0) if a.shape[0] > 3 else np.moveaxis(a, 0, -1)
+    lo, hi = float(np.nanmin(a)), float(np.nanmax(a))
+    a = (a - lo) / (hi - lo) if hi > lo else np.zeros_like(a)
+    img = (np.clip(a, 0, 1) * 255).astype(np.uint8)
+    if img.ndim == 2:
+        img = np.stack([img] * 3, -1)
+    return np.ascontiguousarray(img[::-1])
+
+
+class RerunRecorder:
+    """Writes one ``.rrd`` file with the default blueprint."""
+
+    def __init__(self, path: str | Path, application_id: str = "contrastalign", recording_id: str | None = None):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.rec = rr.RecordingStream(application_id, recording_id=recording_id)
+        self.rec.save(str(self.path), default_blueprint=default_blueprint())
+        self.rec.log(
+            "world",
+            rr.AnnotationContext(
+                [rr.AnnotationInfo(id=i, label=name, color=CLASS_COLORS[i]) for i, name in enumerate(CLASSES)]
+            ),
+            static=True,
+        )
+        self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+
+    # ------------------------------------------------------------------ time
+    def set_frame(self, frame: int) -> None:
+        self.rec.reset_time()
+        self.rec.set_time("frame", sequence=int(frame))
+
+    def set_step(self, step: int) -> None:
+        self.rec.reset_time()
+        self.rec.set_time("step", sequence=int(step))
+
+    # ------------------------------------------------------------------ logging
+    def log_points(self, points: np.ndarray, entity: str = "world/lidar") -> None:
+        pts = np.asarray(points, dtype=np.float32)
+        self.rec.log(entity, rr.Points3D(pts[:, :3], colors=_height_colours(pts[:, 2]), radii=0.04))
+
+    def log_cameras(self, images, intrinsics, cam2lidar, post_rot=None, post_trans=None, lidar_aug=None, cam_names=CAMERAS):
+        """Camera poses in the (augmented) LiDAR frame, pinholes of the images as given, images.
+
+        images: (6, H, W, 3) uint8; intrinsics (6, 3, 3); cam2lidar (6, 4, 4).
+        """
+        n = len(cam_names)
+        post_rot = np.tile(np.eye(3), (n, 1, 1)) if post_rot is None else post_rot
+        post_trans = np.zeros((n, 3)) if post_trans is None else post_trans
+        lidar_aug = np.eye(4) if lidar_aug is None else lidar_aug
+        for c, name in enumerate(cam_names):
+            pose = np.asarray(lidar_aug, dtype=np.float64) @ np.asarray(cam2lidar[c], dtype=np.float64)
+            H, W = images[c].shape[:2]
+            entity = f"world/cams/{name}"
+            self.rec.log(entity, rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]))
+            K = camera_image_from_camera(np.asarray(intrinsics[c]), np.asarray(post_rot[c]), np.asarray(post_trans[c]))
+            self.rec.log(
+                entity,
+                rr.Pinhole(image_from_camera=K, resolution=[W, H], camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=1.0),
+            )
+            self.rec.log(entity, rr.Image(np.ascontiguousarray(images[c])).compress(jpeg_quality=85))
+
+    def log_boxes(self, entity: str, boxes: np.ndarray, labels: np.ndarray, scores: np.ndarray | None = None) -> None:
+        """(M, >=7) LiDAR-frame boxes with class ids; labels "class" or "class 0.87"."""
+        boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, boxes.shape[-1] if len(boxes) else 9)
+        labels = np.asarray(labels, dtype=np.int64).reshape(-1)
+        if scores is None:
+            text = [CLASSES[i] for i in labels]
+        else:
+            text = [f"{CLASSES[i]} {s:.2f}" for i, s in zip(labels, np.asarray(scores).reshape(-1))]
+        self.rec.log(
+            entity,
+            rr.Boxes3D(
+                centers=boxes[:, :3],
+                half_sizes=boxes[:, 3:6] / 2,
+                quaternions=_yaw_quaternions_xyzw(boxes[:, 6]),
+                class_ids=labels,
+                labels=text,
+                show_labels=False,
+            ),
+        )
+
+    def log_bev(self, name: str, bev: np.ndarray) -> None:
+        self.rec.log(f"bev/{name}", rr.Image(_to_uint8_image(bev)))
+
+    def log_scalar(self, name: str, value: float) -> None:
+        self.rec.log(name, rr.Scalars(float(value)))
+
+    def log_sample(self, sample, frame: int) -> None:
+        """Everything a ``Sample`` holds: points, the 6 cameras, GT boxes."""
+        self.set_frame(frame)
+        self.log_points(sample.points)
+        self.log_cameras(
+            sample.images, sample.intrinsics, sample.cam2lidar, sample.post_rot, sample.post_trans, sample.lidar_aug, sample.cam_names
+        )
+        self.log_boxes("world/gt", sample.boxes, sample.labels)
+
+    def log_instances(self, viz: dict, frame: int | None = None) -> None:
+        """ContrastAlign instance matches, from a fusion's ``viz`` dict for one sample.
+
+        Keys (NumPy arrays, LiDAR frame): ``lidar_boxes`` (N, >=7), ``camera_boxes`` (M, >=7),
+        ``match`` (N,) chosen camera index or -1, ``similarity`` (N,), ``candidates`` (N, K)
+        camera indices or -1; training only: ``positives`` (P, 2) (lidar, camera) pairs,
+        ``negatives`` (P, K) camera indices.
+        """
+        if frame is not None:
+            self.set_frame(frame)
+        lb = np.asarray(viz.get("lidar_boxes", np.zeros((0, 9))), dtype=np.float64)
+        cb = np.asarray(viz.get("camera_boxes", np.zeros((0, 9))), dtype=np.float64)
+        z = 0.2
+
+        def centres(b):
+            return np.c_[b[:, :2], np.full(len(b), z)] if len(b) else np.zeros((0, 3))
+
+        lc, cc = centres(lb), centres(cb)
+        self.rec.log("world/instances/lidar", rr.Points3D(lc, colors=[0, 200, 255], radii=0.25))
+        self.rec.log("world/instances/camera", rr.Points3D(cc, colors=[255, 120, 0], radii=0.25))
+        if len(lb):
+            self.rec.log(
+                "world/instances/lidar_boxes",
+                rr.Boxes3D(centers=lb[:, :3], half_sizes=lb[:, 3:6] / 2, quaternions=_yaw_quaternions_xyzw(lb[:, 6]), colors=[0, 200, 255]),
+            )
+        if len(cb):
+            self.rec.log(
+                "world/instances/camera_boxes",
+                rr.Boxes3D(centers=cb[:, :3], half_sizes=cb[:, 3:6] / 2, quaternions=_yaw_quaternions_xyzw(cb[:, 6]), colors=[255, 120, 0]),
+            )
+        match = np.asarray(viz.get("match", np.full(len(lb), -1))).reshape(-1)
+        sim = np.asarray(viz.get("similarity", np.zeros(len(lb)))).reshape(-1)
+        sel = np.flatnonzero(match >= 0)
+        strips = [np.stack([lc[i], cc[match[i]]]) for i in sel]
+        colours = [(int(255 * (1 - max(0.0, min(1.0, sim[i])))), int(255 * max(0.0, min(1.0, sim[i]))), 60) for i in sel]
+        self.rec.log(
+            "world/instances/matches",
+            rr.LineStrips3D(strips, colors=colours, labels=[f"{sim[i]:.2f}" for i in sel], radii=0.08),
+        )
+        cand = np.asarray(viz.get("candidates", np.zeros((len(lb), 0), dtype=np.int64)))
+        cstrips = [np.stack([lc[i], cc[j]]) for i in range(len(cand)) for j in cand[i] if j >= 0]
+        self.rec.log("world/instances/candidates", rr.LineStrips3D(cstrips, colors=[150, 150, 150], radii=0.02))
+        if "positives" in viz:
+            pos = np.asarray(viz["positives"]).reshape(-1, 2)
+            self.rec.log(
+                "world/instances/positives",
+                rr.LineStrips3D([np.stack([lc[a], cc[b]]) for a, b in pos], colors=[0, 255, 0], radii=0.05),
+            )
+            neg = np.asarray(viz.get("negatives", np.zeros((len(pos), 0), dtype=np.int64)))
+            nstrips = [np.stack([cc[pos[p, 1]], cc[j]]) for p in range(len(neg)) for j in neg[p] if j >= 0]
+            self.rec.log("world/instances/negatives", rr.LineStrips3D(nstrips, colors=[255, 0, 0], radii=0.03))
+
+    def close(self) -> None:
+        self.rec.flush()
+        self.rec.disconnect()
