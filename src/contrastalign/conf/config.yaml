@@ -3,6 +3,7 @@
 defaults:
   - config_schema
   - data: synthetic
+  - noise: clean
   - _self_
 
 # ContrastAlign knobs (the fusion configs interpolate them; a fusion that ignores one warns).

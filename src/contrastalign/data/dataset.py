@@ -76,7 +76,9 @@ def build_source(data_cfg, split: str) -> SampleSource:
     raise ValueError(f"unknown data source '{name}'; expected 'synthetic' or 'nuscenes' (data=...)")
 
 
-def build_dataset(cfg, split: str, train: bool | None = None, corruption: Corruption | None = None) -> DetectionDataset:
+def build_dataset(
+    cfg, split: str, train: bool | None = None, corruption: Corruption | None = None
+) -> DetectionDataset:
     """Dataset for ``split`` from the composed config (``cfg.data``, ``cfg.image``, ``cfg.seed``)."""
     train = (split == "train") if train is None else train
     source = build_source(cfg.data, split)

@@ -211,7 +211,9 @@ class SampleTransform:
             # Compose with whatever image transform the sample already carries.
             post_rot.append(R @ sample.post_rot[c])
             post_trans.append(R @ sample.post_trans[c] + t)
-        out = sample.replace(images=np.stack(images), post_rot=np.stack(post_rot), post_trans=np.stack(post_trans))
+        out = sample.replace(
+            images=np.stack(images), post_rot=np.stack(post_rot), post_trans=np.stack(post_trans)
+        )
         if enabled:
             lp = sample_lidar_aug(
                 rng,

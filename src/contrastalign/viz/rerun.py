@@ -30,7 +30,10 @@ __all__ = ["RerunRecorder", "default_blueprint", "camera_image_from_camera"]
 
 def default_blueprint(cam_names=CAMERAS, bev_names=("camera", "lidar", "fused", "heatmap")) -> rrb.Blueprint:
     """3-D view of the LiDAR frame, the 6 cameras with boxes projected, BEV maps, loss curves."""
-    cams = [rrb.Spatial2DView(origin=f"world/cams/{c}", name=c, contents=["$origin/**", "world/**"]) for c in cam_names]
+    cams = [
+        rrb.Spatial2DView(origin=f"world/cams/{c}", name=c, contents=["$origin/**", "world/**"])
+        for c in cam_names
+    ]
     bevs = [rrb.Spatial2DView(origin=f"bev/{b}", name=f"BEV {b}") for b in bev_names]
     return rrb.Blueprint(
         rrb.Vertical(
@@ -84,7 +87,9 @@ def _to_uint8_image(a: np.ndarray) -> np.ndarray:
 class RerunRecorder:
     """Writes one ``.rrd`` file with the default blueprint."""
 
-    def __init__(self, path: str | Path, application_id: str = "contrastalign", recording_id: str | None = None):
+    def __init__(
+        self, path: str | Path, application_id: str = "contrastalign", recording_id: str | None = None
+    ):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.rec = rr.RecordingStream(application_id, recording_id=recording_id)
@@ -112,7 +117,9 @@ class RerunRecorder:
         pts = np.asarray(points, dtype=np.float32)
         self.rec.log(entity, rr.Points3D(pts[:, :3], colors=_height_colours(pts[:, 2]), radii=0.04))
 
-    def log_cameras(self, images, intrinsics, cam2lidar, post_rot=None, post_trans=None, lidar_aug=None, cam_names=CAMERAS):
+    def log_cameras(
+        self, images, intrinsics, cam2lidar, post_rot=None, post_trans=None, lidar_aug=None, cam_names=CAMERAS
+    ):
         """Camera poses in the (augmented) LiDAR frame, pinholes of the images as given, images.
 
         images: (6, H, W, 3) uint8; intrinsics (6, 3, 3); cam2lidar (6, 4, 4).
@@ -126,14 +133,23 @@ class RerunRecorder:
             H, W = images[c].shape[:2]
             entity = f"world/cams/{name}"
             self.rec.log(entity, rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]))
-            K = camera_image_from_camera(np.asarray(intrinsics[c]), np.asarray(post_rot[c]), np.asarray(post_trans[c]))
+            K = camera_image_from_camera(
+                np.asarray(intrinsics[c]), np.asarray(post_rot[c]), np.asarray(post_trans[c])
+            )
             self.rec.log(
                 entity,
-                rr.Pinhole(image_from_camera=K, resolution=[W, H], camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=1.0),
+                rr.Pinhole(
+                    image_from_camera=K,
+                    resolution=[W, H],
+                    camera_xyz=rr.ViewCoordinates.RDF,
+                    image_plane_distance=1.0,
+                ),
             )
             self.rec.log(entity, rr.Image(np.ascontiguousarray(images[c])).compress(jpeg_quality=85))
 
-    def log_boxes(self, entity: str, boxes: np.ndarray, labels: np.ndarray, scores: np.ndarray | None = None) -> None:
+    def log_boxes(
+        self, entity: str, boxes: np.ndarray, labels: np.ndarray, scores: np.ndarray | None = None
+    ) -> None:
         """(M, >=7) LiDAR-frame boxes with class ids; labels "class" or "class 0.87"."""
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, boxes.shape[-1] if len(boxes) else 9)
         labels = np.asarray(labels, dtype=np.int64).reshape(-1)
@@ -164,7 +180,13 @@ class RerunRecorder:
         self.set_frame(frame)
         self.log_points(sample.points)
         self.log_cameras(
-            sample.images, sample.intrinsics, sample.cam2lidar, sample.post_rot, sample.post_trans, sample.lidar_aug, sample.cam_names
+            sample.images,
+            sample.intrinsics,
+            sample.cam2lidar,
+            sample.post_rot,
+            sample.post_trans,
+            sample.lidar_aug,
+            sample.cam_names,
         )
         self.log_boxes("world/gt", sample.boxes, sample.labels)
 
@@ -191,25 +213,40 @@ class RerunRecorder:
         if len(lb):
             self.rec.log(
                 "world/instances/lidar_boxes",
-                rr.Boxes3D(centers=lb[:, :3], half_sizes=lb[:, 3:6] / 2, quaternions=_yaw_quaternions_xyzw(lb[:, 6]), colors=[0, 200, 255]),
+                rr.Boxes3D(
+                    centers=lb[:, :3],
+                    half_sizes=lb[:, 3:6] / 2,
+                    quaternions=_yaw_quaternions_xyzw(lb[:, 6]),
+                    colors=[0, 200, 255],
+                ),
             )
         if len(cb):
             self.rec.log(
                 "world/instances/camera_boxes",
-                rr.Boxes3D(centers=cb[:, :3], half_sizes=cb[:, 3:6] / 2, quaternions=_yaw_quaternions_xyzw(cb[:, 6]), colors=[255, 120, 0]),
+                rr.Boxes3D(
+                    centers=cb[:, :3],
+                    half_sizes=cb[:, 3:6] / 2,
+                    quaternions=_yaw_quaternions_xyzw(cb[:, 6]),
+                    colors=[255, 120, 0],
+                ),
             )
         match = np.asarray(viz.get("match", np.full(len(lb), -1))).reshape(-1)
         sim = np.asarray(viz.get("similarity", np.zeros(len(lb)))).reshape(-1)
         sel = np.flatnonzero(match >= 0)
         strips = [np.stack([lc[i], cc[match[i]]]) for i in sel]
-        colours = [(int(255 * (1 - max(0.0, min(1.0, sim[i])))), int(255 * max(0.0, min(1.0, sim[i]))), 60) for i in sel]
+        colours = [
+            (int(255 * (1 - max(0.0, min(1.0, sim[i])))), int(255 * max(0.0, min(1.0, sim[i]))), 60)
+            for i in sel
+        ]
         self.rec.log(
             "world/instances/matches",
             rr.LineStrips3D(strips, colors=colours, labels=[f"{sim[i]:.2f}" for i in sel], radii=0.08),
         )
         cand = np.asarray(viz.get("candidates", np.zeros((len(lb), 0), dtype=np.int64)))
         cstrips = [np.stack([lc[i], cc[j]]) for i in range(len(cand)) for j in cand[i] if j >= 0]
-        self.rec.log("world/instances/candidates", rr.LineStrips3D(cstrips, colors=[150, 150, 150], radii=0.02))
+        self.rec.log(
+            "world/instances/candidates", rr.LineStrips3D(cstrips, colors=[150, 150, 150], radii=0.02)
+        )
         if "positives" in viz:
             pos = np.asarray(viz["positives"]).reshape(-1, 2)
             self.rec.log(
@@ -218,7 +255,9 @@ class RerunRecorder:
             )
             neg = np.asarray(viz.get("negatives", np.zeros((len(pos), 0), dtype=np.int64)))
             nstrips = [np.stack([cc[pos[p, 1]], cc[j]]) for p in range(len(neg)) for j in neg[p] if j >= 0]
-            self.rec.log("world/instances/negatives", rr.LineStrips3D(nstrips, colors=[255, 0, 0], radii=0.03))
+            self.rec.log(
+                "world/instances/negatives", rr.LineStrips3D(nstrips, colors=[255, 0, 0], radii=0.03)
+            )
 
     def close(self) -> None:
         self.rec.flush()

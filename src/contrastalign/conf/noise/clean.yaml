@@ -1,0 +1,5 @@
+# No corruption.
+defaults:
+  - clean_schema
+  - _self_
+kind: clean

@@ -1,0 +1,279 @@
+"""Misalignment corruptions: what the model is *told* is corrupted, never the world.
+
+Spatial misalignment perturbs ``cam2lidar`` (the images were rendered/captured with the true
+calibration); everything the model derives from it (LSS geometry, LiDAR-to-image projection)
+inherits the error. Temporal misalignment hands the model one modality captured ``lag`` seconds
+earlier, with the current calibration and ground truth.
+
+Presets (numbers in ``docs/evaluation.md``, from Dong et al. CVPR 2023, thu-ml/3D_Corruptions_AD,
+and the GraphBEV / ContrastAlign evaluation code):
+
+- ``dong2023`` severity s = 1..5: translation noise std ``[0.02, 0.04, 0.06, 0.08, 0.10][s-1] * 2``
+  m per axis; rotation noise std ``[0.002, 0.004, 0.006, 0.008, 0.010][s-1] * 2`` added to each
+  of the 9 rotation entries (``rotation_mode="entries"``, as the benchmark code does) or, with
+  ``rotation_mode="rigid"``, a rotation vector with that std (radians) per axis. One draw per
+  camera.
+- ``graphbev_code``: severity 5 with the rotation std typo'd to ``0.10 * 2 = 0.2`` (10x), one draw
+  shared by all 6 cameras, as that code applies it to ``camera2lidar``.
+- ``continuous``: a rigid rotation of exactly ``rot_deg`` degrees about a random axis and a
+  translation of exactly ``trans_m`` metres in a random direction, per camera (for curves).
+- temporal severity s = 1..5: lag ``[2, 4, 6, 8, 10][s-1]`` LiDAR sweeps at 20 Hz = 0.1 .. 0.5 s,
+  ``modality="camera"`` (images from ``t - lag``) or ``"lidar"`` (the point cloud from ``t - lag``).
+
+Draws are seeded by ``(noise seed, sample token, camera)``, so every model sees the same
+corruption of the same sample, whatever the order or the worker.
+"""
+
+from __future__ import annotations
+
+import re
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from contrastalign.data.sample import Sample
+from contrastalign.data.source import SampleSource
+
+__all__ = [
+    "NoiseSetting",
+    "parse_noise",
+    "noise_from_config",
+    "spatial_noise_std",
+    "perturb_cam2lidar",
+    "Corrupt",
+    "DONG2023_TRANS",
+    "DONG2023_ROT",
+    "TEMPORAL_SWEEPS",
+    "SWEEP_HZ",
+]
+
+# Dong et al. 2023 (3D_Corruptions_AD), spatial_alignment_noise: per-severity stds before the x2.
+DONG2023_TRANS = (0.02, 0.04, 0.06, 0.08, 0.10)
+DONG2023_ROT = (0.002, 0.004, 0.006, 0.008, 0.010)
+# The GraphBEV / ContrastAlign evaluation code's severity-5 rotation entry (a typo of 0.010).
+GRAPHBEV_CODE_ROT = 0.10
+# Temporal: frame lag in LiDAR sweeps per severity, at 20 Hz.
+TEMPORAL_SWEEPS = (2, 4, 6, 8, 10)
+SWEEP_HZ = 20.0
+
+KINDS = ("clean", "spatial", "temporal")
+SPATIAL_PRESETS = ("dong2023", "graphbev_code", "continuous")
+
+
+@dataclass(frozen=True)
+class NoiseSetting:
+    """One evaluation-time corruption.
+
+    kind: ``clean`` | ``spatial`` | ``temporal``.
+    preset: spatial preset (``dong2023`` | ``graphbev_code`` | ``continuous``).
+    severity: 1..5 for ``dong2023`` and temporal; ignored otherwise.
+    rot_deg, trans_m: magnitudes for ``continuous``.
+    rotation_mode: ``entries`` (additive Gaussian on the 9 rotation entries, the benchmark's) or
+        ``rigid`` (rotation vector), for ``dong2023`` and ``graphbev_code``.
+    modality: temporal: which sensor lags (``camera`` | ``lidar``).
+    lag_s: temporal lag in seconds; None = from the severity.
+    seed: base seed of the draws.
+    """
+
+    kind: str = "clean"
+    preset: str = "dong2023"
+    severity: int = 1
+    rot_deg: float = 0.0
+    trans_m: float = 0.0
+    rotation_mode: str = "entries"
+    modality: str = "camera"
+    lag_s: float | None = None
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise ValueError(f"noise kind must be one of {KINDS}, got {self.kind!r}")
+        if self.kind == "spatial" and self.preset not in SPATIAL_PRESETS:
+            raise ValueError(f"spatial noise preset must be one of {SPATIAL_PRESETS}, got {self.preset!r}")
+        needs_severity = (self.kind == "spatial" and self.preset == "dong2023") or (
+            self.kind == "temporal" and self.lag_s is None
+        )
+        if needs_severity and not 1 <= int(self.severity) <= 5:
+            raise ValueError(f"noise severity must be in 1..5, got {self.severity}")
+        if self.rotation_mode not in ("entries", "rigid"):
+            raise ValueError(f"rotation_mode must be 'entries' or 'rigid', got {self.rotation_mode!r}")
+        if self.modality not in ("camera", "lidar"):
+            raise ValueError(f"temporal modality must be 'camera' or 'lidar', got {self.modality!r}")
+        if self.kind == "spatial" and self.preset == "continuous" and (self.rot_deg < 0 or self.trans_m < 0):
+            raise ValueError("continuous spatial noise needs rot_deg >= 0 and trans_m >= 0")
+
+    @property
+    def lag(self) -> float:
+        """Temporal lag in seconds."""
+        if self.lag_s is not None:
+            return float(self.lag_s)
+        return TEMPORAL_SWEEPS[int(self.severity) - 1] / SWEEP_HZ
+
+    @property
+    def name(self) -> str:
+        """A stable key for metrics.json, e.g. ``dong2023_s3``, ``graphbev_code``,
+        ``rot1.0deg_trans0.2m``, ``camera_lag_s3``, ``lidar_lag_0.25s``."""
+        if self.kind == "clean":
+            return "clean"
+        if self.kind == "spatial":
+            suffix = "" if self.rotation_mode == "entries" or self.preset == "continuous" else "_rigid"
+            if self.preset == "dong2023":
+                return f"dong2023_s{int(self.severity)}{suffix}"
+            if self.preset == "graphbev_code":
+                return f"graphbev_code{suffix}"
+            return f"rot{self.rot_deg:g}deg_trans{self.trans_m:g}m"
+        if self.lag_s is not None:
+            return f"{self.modality}_lag_{self.lag_s:g}s"
+        return f"{self.modality}_lag_s{int(self.severity)}"
+
+    @property
+    def graded_severity(self) -> int | None:
+        """The severity if this setting is one of a 1..5 series (used for mean RCE)."""
+        if (self.kind == "spatial" and self.preset == "dong2023") or (
+            self.kind == "temporal" and self.lag_s is None
+        ):
+            return int(self.severity)
+        return None
+
+
+_SPEC = re.compile(r"^\s*(clean|spatial|temporal)\s*(?::(.*))?$")
+
+
+def parse_noise(spec: str, seed: int = 0) -> NoiseSetting:
+    """Parse a compact setting string (used by config lists and the CLIs).
+
+    Grammar: ``clean`` | ``spatial:dong2023:S`` | ``spatial:graphbev_code`` |
+    ``spatial:rot_deg=R,trans_m=T`` | ``temporal:S`` | ``temporal:S:lidar`` |
+    ``temporal:lag=0.25:camera``; ``spatial:...:rigid`` selects the rigid rotation mode.
+    """
+    m = _SPEC.match(spec)
+    if not m:
+        raise ValueError(
+            f"cannot parse noise setting {spec!r}; expected e.g. 'clean', 'spatial:dong2023:3', "
+            "'spatial:graphbev_code', 'spatial:rot_deg=1,trans_m=0.1', 'temporal:3', 'temporal:3:lidar'"
+        )
+    kind, rest = m.group(1), (m.group(2) or "")
+    parts = [p.strip() for p in rest.split(":") if p.strip()]
+    try:
+        if kind == "clean":
+            if parts:
+                raise ValueError("'clean' takes no arguments")
+            return NoiseSetting(seed=seed)
+        if kind == "spatial":
+            mode = "rigid" if "rigid" in parts else "entries"
+            parts = [p for p in parts if p != "rigid"]
+            if not parts:
+                raise ValueError("spatial needs a preset")
+            if parts[0] == "dong2023":
+                return NoiseSetting(
+                    "spatial", "dong2023", severity=int(parts[1]), rotation_mode=mode, seed=seed
+                )
+            if parts[0] == "graphbev_code":
+                return NoiseSetting("spatial", "graphbev_code", rotation_mode=mode, seed=seed)
+            kv = dict(item.split("=", 1) for item in parts[0].split(","))
+            unknown = set(kv) - {"rot_deg", "trans_m"}
+            if unknown:
+                raise ValueError(f"unknown continuous keys {sorted(unknown)}")
+            return NoiseSetting(
+                "spatial",
+                "continuous",
+                rot_deg=float(kv.get("rot_deg", 0)),
+                trans_m=float(kv.get("trans_m", 0)),
+                seed=seed,
+            )
+        modality = "camera"
+        if parts and parts[-1] in ("camera", "lidar"):
+            modality = parts.pop()
+        if len(parts) != 1:
+            raise ValueError("temporal needs exactly one severity or lag=SECONDS")
+        if parts[0].startswith("lag="):
+            return NoiseSetting("temporal", modality=modality, lag_s=float(parts[0][4:]), seed=seed)
+        return NoiseSetting("temporal", severity=int(parts[0]), modality=modality, seed=seed)
+    except (ValueError, IndexError) as e:
+        raise ValueError(f"bad noise setting {spec!r}: {e}") from e
+
+
+def noise_from_config(cfg) -> NoiseSetting:
+    """A ``NoiseSetting`` from a ``noise/`` group node (``config/noise.py``)."""
+    return NoiseSetting(
+        kind=str(cfg.kind),
+        preset=str(cfg.preset),
+        severity=int(cfg.severity),
+        rot_deg=float(cfg.rot_deg),
+        trans_m=float(cfg.trans_m),
+        rotation_mode=str(cfg.rotation_mode),
+        modality=str(cfg.modality),
+        lag_s=None if cfg.lag_s is None else float(cfg.lag_s),
+        seed=int(cfg.seed),
+    )
+
+
+def spatial_noise_std(setting: NoiseSetting) -> tuple[float, float]:
+    """(rotation std, translation std) of a Gaussian spatial preset (rad or entry units, m)."""
+    if setting.preset == "dong2023":
+        s = int(setting.severity) - 1
+        return DONG2023_ROT[s] * 2, DONG2023_TRANS[s] * 2
+    if setting.preset == "graphbev_code":
+        return GRAPHBEV_CODE_ROT * 2, DONG2023_TRANS[4] * 2
+    raise ValueError(f"{setting.preset} has fixed magnitudes, not stds")
+
+
+def _rodrigues(rotvec: np.ndarray) -> np.ndarray:
+    theta = float(np.linalg.norm(rotvec))
+    if theta < 1e-12:
+        return np.eye(3)
+    k = rotvec / theta
+    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(theta) * Kx + (1 - np.cos(theta)) * Kx @ Kx
+
+
+def _unit(rng: np.random.Generator) -> np.ndarray:
+    v = rng.normal(size=3)
+    return v / np.linalg.norm(v)
+
+
+def _rng(setting: NoiseSetting, token: str, camera: int) -> np.random.Generator:
+    return np.random.default_rng([int(setting.seed), zlib.crc32(token.encode()), camera, 0x5A7])
+
+
+def perturb_cam2lidar(cam2lidar: np.ndarray, setting: NoiseSetting, token: str) -> np.ndarray:
+    """(6, 4, 4) corrupted copy of ``cam2lidar`` for one sample (identity for zero noise)."""
+    out = np.array(cam2lidar, dtype=np.float64, copy=True)
+    if setting.kind != "spatial":
+        return out
+    n = len(out)
+    if setting.preset == "continuous":
+        for c in range(n):
+            rng = _rng(setting, token, c)
+            R = _rodrigues(_unit(rng) * np.deg2rad(setting.rot_deg))
+            t = _unit(rng) * setting.trans_m
+            out[c, :3, :3] = R @ out[c, :3, :3]
+            out[c, :3, 3] += t
+        return out
+    cr, ct = spatial_noise_std(setting)
+    shared = setting.preset == "graphbev_code"
+    for c in range(n):
+        rng = _rng(setting, token, 0 if shared else c)
+        if setting.rotation_mode == "entries":
+            out[c, :3, :3] += rng.normal(size=(3, 3)) * cr
+        else:
+            out[c, :3, :3] = _rodrigues(rng.normal(size=3) * cr) @ out[c, :3, :3]
+        out[c, :3, 3] += rng.normal(size=3) * ct
+    return out
+
+
+class Corrupt:
+    """``(source, index) -> Sample`` with one ``NoiseSetting`` applied (a dataset corruption)."""
+
+    def __init__(self, setting: NoiseSetting):
+        self.setting = setting
+
+    def __call__(self, source: SampleSource, index: int) -> Sample:
+        s = self.setting
+        if s.kind == "temporal":
+            return source.lagged(index, s.lag, s.modality)
+        sample = source[index]
+        if s.kind == "spatial":
+            sample = sample.replace(cam2lidar=perturb_cam2lidar(sample.cam2lidar, s, sample.token))
+        return sample
