@@ -100,6 +100,19 @@ def count_points_in_boxes(points: np.ndarray, boxes: np.ndarray, chunk: int = 64
     return out
 
 
+def _rows(value, name: str, M: int | None, cols: tuple[int, ...]) -> np.ndarray:
+    """``value`` as a float64 (M, c) array with c in ``cols``; a single row may be given flat."""
+    a = np.asarray(value, dtype=np.float64)
+    if a.ndim == 1 and a.size in cols:
+        a = a[None]
+    elif a.ndim == 1 and a.size == 0:
+        a = a.reshape(0, cols[0])
+    if a.ndim != 2 or a.shape[1] not in cols or (M is not None and a.shape[0] != M):
+        want = " or ".join(f"({'M' if M is None else M}, {c})" for c in cols)
+        raise ValueError(f"nusc_to_lidar: {name} must have shape {want}, got {np.shape(value)}")
+    return a
+
+
 def nusc_to_lidar(
     translation: np.ndarray,
     size_wlh: np.ndarray,
@@ -115,11 +128,17 @@ def nusc_to_lidar(
         rotation: (M, 4) quaternions (w, x, y, z), global frame.
         velocity: (M, 2) or (M, 3) global velocities (NaN allowed), or None for zeros.
         lidar2global: (4, 4) LiDAR -> global (``ego2global @ lidar2ego``).
+
+    Yaw is the heading projected on the LiDAR xy-plane. A 2-D global velocity is taken as
+    horizontal (v_z = 0) and only the xy part of its LiDAR-frame image is kept, as mmdet3d does.
+    ``lidar_to_nusc`` then assumes v_z = 0 in the LiDAR frame, so the velocity round trip is
+    exact for a level LiDAR (lidar2global rotates about z only) and otherwise off by the
+    component along the tilt, at most ``sin(tilt)^2 |v|`` (3e-4 |v| for a 1 degree tilt).
     """
-    translation = np.asarray(translation, dtype=np.float64).reshape(-1, 3)
+    translation = _rows(translation, "translation", None, (3,))
     M = len(translation)
-    size_wlh = np.asarray(size_wlh, dtype=np.float64).reshape(M, 3)
-    rotation = np.asarray(rotation, dtype=np.float64).reshape(M, 4)
+    size_wlh = _rows(size_wlh, "size_wlh", M, (3,))
+    rotation = _rows(rotation, "rotation", M, (4,))
     g2l = np.linalg.inv(np.asarray(lidar2global, dtype=np.float64))
     R_g2l = g2l[:3, :3]
     centre = translation @ R_g2l.T + g2l[:3, 3]
@@ -128,8 +147,8 @@ def nusc_to_lidar(
     if velocity is None:
         vel = np.zeros((M, 2))
     else:
-        v = np.asarray(velocity, dtype=np.float64).reshape(M, -1)
-        v3 = np.concatenate([v[:, :2], np.zeros((M, 1))], 1) if v.shape[1] == 2 else v[:, :3]
+        v = _rows(velocity, "velocity", M, (2, 3))
+        v3 = np.concatenate([v[:, :2], np.zeros((M, 1))], 1) if v.shape[1] == 2 else v
         vel = (v3 @ R_g2l.T)[:, :2]
     out = np.concatenate(
         [centre, size_wlh[:, [1, 0, 2]], yaw[:, None], vel],
@@ -148,8 +167,8 @@ def lidar_to_nusc(boxes: np.ndarray, lidar2global: np.ndarray) -> dict[str, np.n
     L2G = np.asarray(lidar2global, dtype=np.float64)
     R = L2G[:3, :3]
     translation = boxes[:, :3] @ R.T + L2G[:3, 3]
-    R_box = np.einsum("ij,mjk->mik", R, rotation_z(boxes[:, 6])) if len(boxes) else np.zeros((0, 3, 3))
-    rotation = np.stack([matrix_to_quat(r) for r in R_box]) if len(boxes) else np.zeros((0, 4))
+    R_box = np.einsum("ij,mjk->mik", R, rotation_z(boxes[:, 6]))
+    rotation = matrix_to_quat(R_box)
     v3 = np.concatenate([boxes[:, 7:9], np.zeros((len(boxes), 1))], 1)
     velocity = (v3 @ R.T)[:, :2]
     return {
@@ -160,17 +179,35 @@ def lidar_to_nusc(boxes: np.ndarray, lidar2global: np.ndarray) -> dict[str, np.n
     }
 
 
-def transform_boxes(boxes: np.ndarray, T: np.ndarray) -> np.ndarray:
+def transform_boxes(boxes: np.ndarray, T: np.ndarray, tol: float = 1e-6) -> np.ndarray:
     """Apply a (4, 4) similarity transform (rotation about z, uniform scale, translation,
     optional mirror in y) to (M, 9) boxes: centres, sizes, yaw and velocity stay consistent.
 
     The transform must be of the form ``[[s R_z(a) F, t], [0, 1]]`` where ``F`` is identity or
-    ``diag(1, -1, 1)`` / ``diag(-1, 1, 1)``; this is what LiDAR augmentation produces.
+    ``diag(1, -1, 1)`` / ``diag(-1, 1, 1)``; this is what LiDAR augmentation produces. Any other
+    linear part (a tilt, a non-uniform scale, a shear) would turn a box into something that is
+    not a yaw-only box, and raises ``ValueError``; ``tol`` is the relative tolerance of that check.
     """
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, BOX_DIM)
     T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise ValueError(
+            f"transform_boxes needs a finite (4, 4) transform, got shape {T.shape}: {T.tolist()}"
+        )
     A = T[:3, :3]
     scale = float(np.cbrt(abs(np.linalg.det(A))))
+    expected_z = np.array([0.0, 0.0, scale])
+    if (
+        scale <= 0
+        or not np.allclose(A[:2, :2] @ A[:2, :2].T, scale**2 * np.eye(2), atol=tol * scale**2)
+        or not np.allclose(A[2], expected_z, atol=tol * scale)
+        or not np.allclose(A[:2, 2], 0.0, atol=tol * scale)
+        or not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], atol=tol)
+    ):
+        raise ValueError(
+            "transform_boxes needs [[s R_z(a) F, t], [0, 0, 0, 1]] (rotation about z, uniform scale, "
+            f"optional x or y mirror), got {T.tolist()}; boxes cannot follow a tilt or a non-uniform scale"
+        )
     out = boxes.copy()
     out[:, :3] = boxes[:, :3] @ A.T + T[:3, 3]
     out[:, 3:6] = boxes[:, 3:6] * scale

@@ -2,7 +2,8 @@
 
 A BEV tensor has shape (B, C, H, W): rows index y, columns index x. Cell (i, j) is centred at
 ``(x_min + (j + 0.5) * dx, y_min + (i + 0.5) * dy)``. ``xbound``/``ybound``/``zbound`` are
-``[min, max, step]`` as in BEVFusion.
+``[min, max, step]`` as in BEVFusion; ``max - min`` must be a whole number of steps, so that the
+cells tile the extent exactly and ``grid_sample`` coordinates agree with the cell centres.
 """
 
 from __future__ import annotations
@@ -22,9 +23,28 @@ class BEVGrid:
     ybound: tuple[float, float, float]
     zbound: tuple[float, float, float] = (-10.0, 10.0, 20.0)
 
+    def __post_init__(self) -> None:
+        for name in ("xbound", "ybound", "zbound"):
+            bound = getattr(self, name)
+            if len(bound) != 3:
+                raise ValueError(f"BEVGrid.{name} must be [min, max, step], got {list(bound)}")
+            lo, hi, step = (float(v) for v in bound)
+            if not (np.isfinite([lo, hi, step]).all() and hi > lo and step > 0):
+                raise ValueError(f"BEVGrid.{name} = {list(bound)} needs finite min < max and step > 0")
+            cells = (hi - lo) / step
+            if abs(cells - round(cells)) > 1e-6 * max(1.0, cells):
+                raise ValueError(
+                    f"BEVGrid.{name} = {list(bound)} spans {cells:.6g} cells; choose a step that divides "
+                    f"max - min (e.g. {(hi - lo) / max(1, round(cells)):.6g}) so that the cells tile the extent"
+                )
+
     @staticmethod
-    def from_bounds(xbound: Sequence[float], ybound: Sequence[float], zbound: Sequence[float] = (-10.0, 10.0, 20.0)) -> BEVGrid:
-        return BEVGrid(tuple(float(v) for v in xbound), tuple(float(v) for v in ybound), tuple(float(v) for v in zbound))
+    def from_bounds(
+        xbound: Sequence[float], ybound: Sequence[float], zbound: Sequence[float] = (-10.0, 10.0, 20.0)
+    ) -> BEVGrid:
+        return BEVGrid(
+            tuple(float(v) for v in xbound), tuple(float(v) for v in ybound), tuple(float(v) for v in zbound)
+        )
 
     @property
     def W(self) -> int:
@@ -68,7 +88,9 @@ class BEVGrid:
             row = (xy[..., 1] - self.ybound[0]) / self.dy
             return torch.stack([col, row], -1)
         xy = np.asarray(xy, dtype=np.float64)
-        return np.stack([(xy[..., 0] - self.xbound[0]) / self.dx, (xy[..., 1] - self.ybound[0]) / self.dy], -1)
+        return np.stack(
+            [(xy[..., 0] - self.xbound[0]) / self.dx, (xy[..., 1] - self.ybound[0]) / self.dy], -1
+        )
 
     def metric_to_normalized(self, xy: torch.Tensor) -> torch.Tensor:
         """Metric (..., 2) xy -> ``grid_sample`` coordinates in [-1, 1] (align_corners=False)."""

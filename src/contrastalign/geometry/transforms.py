@@ -84,23 +84,37 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
 
 
 def matrix_to_quat(R: np.ndarray) -> np.ndarray:
-    """Rotation (3, 3) -> unit quaternion (4,) (w, x, y, z) with w >= 0 (Shepperd's method)."""
+    """Rotation (..., 3, 3) -> unit quaternion (..., 4) (w, x, y, z) with w >= 0.
+
+    Shepperd's method, vectorised: of the four algebraically equal formulas, each row uses the
+    one built on the largest of ``4w^2, 4x^2, 4y^2, 4z^2``, which never divides by a small number.
+    """
     R = np.asarray(R, dtype=np.float64)
-    tr = np.trace(R)
-    if tr > 0:
-        s = np.sqrt(tr + 1.0) * 2
-        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
-        q = np.array([(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s])
-    elif R[1, 1] > R[2, 2]:
-        s = np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
-        q = np.array([(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s])
-    else:
-        s = np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
-        q = np.array([(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s])
-    q = q / np.linalg.norm(q)
-    return q if q[0] >= 0 else -q
+    if R.shape[-2:] != (3, 3):
+        raise ValueError(f"matrix_to_quat needs (..., 3, 3) rotations, got shape {R.shape}")
+    m = {(i, j): R[..., i, j] for i in range(3) for j in range(3)}
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    # Row k is 4 q_k * (w, x, y, z) for k = w, x, y, z.
+    cand = np.stack(
+        [
+            np.stack([1 + tr, m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]], -1),
+            np.stack(
+                [m[2, 1] - m[1, 2], 1 + m[0, 0] - m[1, 1] - m[2, 2], m[0, 1] + m[1, 0], m[0, 2] + m[2, 0]], -1
+            ),
+            np.stack(
+                [m[0, 2] - m[2, 0], m[0, 1] + m[1, 0], 1 - m[0, 0] + m[1, 1] - m[2, 2], m[1, 2] + m[2, 1]], -1
+            ),
+            np.stack(
+                [m[1, 0] - m[0, 1], m[0, 2] + m[2, 0], m[1, 2] + m[2, 1], 1 - m[0, 0] - m[1, 1] + m[2, 2]], -1
+            ),
+        ],
+        -2,
+    )  # (..., 4, 4)
+    diag = np.diagonal(cand, axis1=-2, axis2=-1)  # (..., 4): 4 q_k^2
+    best = np.argmax(diag, axis=-1)[..., None, None]
+    q = np.take_along_axis(cand, best, axis=-2)[..., 0, :]
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., :1] < 0, -q, q)
 
 
 def matrix_to_yaw(R: np.ndarray) -> np.ndarray:
@@ -120,12 +134,15 @@ def yaw_to_quat(yaw: float | np.ndarray) -> np.ndarray:
     return np.stack([np.cos(yaw / 2), np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2)], -1)
 
 
-def project_to_image(points_cam: np.ndarray, K: np.ndarray, eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+def project_to_image(
+    points_cam: np.ndarray, K: np.ndarray, eps: float = 1e-6
+) -> tuple[np.ndarray, np.ndarray]:
     """Pinhole projection of (N, 3) camera-frame points.
 
-    Returns ``(uv, depth)``: (N, 2) pixel coordinates (u right, v down, pixel centres at
-    integer + 0.5 is *not* assumed: u = fx x/z + cx as in OpenCV/nuScenes) and (N,) depth z.
-    Points with z <= eps get uv = nan.
+    Returns ``(uv, depth)``: (N, 2) pixel coordinates ``u = fx x / z + cx`` (right) and
+    ``v = fy y / z + cy`` (down), the convention of OpenCV and the nuScenes devkit (whatever
+    ``K`` encodes, e.g. a skew, is applied as is), and (N,) depth z. Points with z <= eps
+    (behind or on the image plane) get uv = nan.
     """
     points_cam = np.asarray(points_cam, dtype=np.float64)
     K = np.asarray(K, dtype=np.float64)
