@@ -15,7 +15,8 @@ class NuScenesDataConfig:
 
     name: str = "nuscenes"
     root: str = MISSING
-    version: str = "v1.0-trainval"
+    # The version folder under root (v1.0-trainval, v1.0-mini, ...); "auto" = the only one there.
+    version: str = "auto"
     # Scene names for each split. null: v1.0-trainval uses the devkit's official train/val
     # lists (data/nuscenes_splits.json); any other version (e.g. a mini subset) uses every scene.
     train_scenes: list[str] | None = None

@@ -207,6 +207,24 @@ def _rigid(record: dict, table: str) -> np.ndarray:
     return make_transform(quat_to_matrix(q), t)
 
 
+def _versions(root: Path) -> list[str]:
+    return sorted(p.name for p in root.iterdir() if p.is_dir() and (p / "sample.json").is_file())
+
+
+def resolve_version(root: str | Path, version: str) -> str:
+    """``version``, or for ``"auto"`` the only version folder under ``root`` (clear error otherwise)."""
+    if version != "auto":
+        return version
+    root = Path(root).expanduser()
+    found = _versions(root) if root.is_dir() else []
+    if len(found) != 1:
+        raise NuScenesMissingError(
+            f"data.version=auto needs exactly one version folder under {root}, found "
+            f"{found or 'none'}; set data.version to one of them"
+        )
+    return found[0]
+
+
 class _Tables:
     """The v1.0 JSON tables of one version, loaded once and indexed by token."""
 
@@ -216,9 +234,11 @@ class _Tables:
                 f"nuScenes root {root} does not exist or is not a folder; set data.root to the "
                 "folder that holds the version folder (e.g. v1.0-trainval/) and samples/"
             )
+        found = _versions(root)
+        version = resolve_version(root, version)
         table_dir = root / version
+        self.version = version
         if not table_dir.is_dir():
-            found = sorted(p.name for p in root.iterdir() if p.is_dir() and (p / "sample.json").is_file())
             raise NuScenesMissingError(
                 f"version folder {table_dir} does not exist; versions found under {root}: "
                 f"{found or 'none'}; set data.version to one of them"
@@ -325,6 +345,7 @@ class NuScenesSource:
         if missing_scenes not in ("error", "ignore"):
             raise ValueError(f"missing_scenes must be 'error' or 'ignore', got {missing_scenes!r}")
         self._t = _Tables(self.root, self.version)
+        self.version = self._t.version  # "auto" resolved to the folder found
         self._index_tables()
         self._select_scenes(scenes, missing_scenes)
         self._warned_short_sweeps = False
@@ -345,7 +366,10 @@ class NuScenesSource:
             listed = cfg.train_scenes if split == "train" else cfg.val_scenes
             if listed is not None:
                 scenes = [str(s) for s in listed]
-            elif str(cfg.version) == "v1.0-trainval":
+            elif (
+                Path(str(cfg.root)).expanduser().is_dir()
+                and resolve_version(cfg.root, str(cfg.version)) == "v1.0-trainval"
+            ):
                 scenes, missing = official_split_scenes()[split], "ignore"
         return cls(
             root=str(cfg.root),
