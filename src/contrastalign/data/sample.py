@@ -63,7 +63,7 @@ class Sample:
         post_rot, post_trans: (6, 3, 3), (6, 3) image augmentation, identity by default.
         lidar_aug: (4, 4) LiDAR augmentation, identity by default.
         image_valid: (6,) bool; False where an image was missing and zero-filled.
-        num_lidar_pts_radar: (M,) int64 radar points (nuScenes only, zeros otherwise); the
+        num_radar_pts: (M,) int64 radar points (nuScenes only, zeros otherwise); the
             devkit drops GT with zero LiDAR *and* radar points.
     """
 
