@@ -1,0 +1,272 @@
+"""One evaluation over a list of noise settings: metrics per setting, breakdowns, RCE.
+
+Writes ``metrics.json`` of this shape::
+
+    {"clean": {"mAP", "NDS", "per_class": {cls: {"AP", "ATE", "ASE", "AOE", "AVE", "AAE", ...}},
+               "tp_errors", "ap_by_threshold", "breakdown": {"distance", "size", "lighting"},
+               "num_samples", "setting"},
+     "spatial": {"<setting>": {...same...}}, "temporal": {"<setting>": {...}},
+     "RCE": {"spatial": {"<setting>": float, "mean": float}, "temporal": {...}},
+     "skipped": {"<setting>": "reason"}}
+
+RCE = (mAP_clean - mAP_noisy) / mAP_clean (Dong et al. 2023). ``mean`` is the mean over the
+settings of a 1..5 severity series (``dong2023_s*``, ``*_lag_s*``); when a kind has no such
+series, it is the mean over all its settings.
+
+The predictor is anything with ``predictor(batch) -> (detections, aux)``: the detector in eval
+mode, or a test double. In a distributed run each rank evaluates a shard; results are gathered
+by sample token (de-duplicating the sampler's padding), so a 2-rank evaluation equals a 1-rank one.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.utils.data
+from tqdm import tqdm
+
+from contrastalign.data.collate import Batch, collate
+from contrastalign.data.dataset import build_dataset
+from contrastalign.data.misalign import Corrupt, NoiseSetting
+from contrastalign.data.source import TemporalLagUnavailable
+from contrastalign.engine import distributed as dist_utils
+from contrastalign.evaluation.breakdown import breakdown_metrics
+from contrastalign.evaluation.metrics import SampleGroundTruth, SamplePredictions, evaluate
+
+__all__ = ["predict_split", "evaluate_setting", "run_robustness", "rce", "write_metrics"]
+
+Predictor = Callable[[Batch], tuple[list, dict]]
+
+
+def _lidar2global(meta: dict) -> np.ndarray:
+    return np.asarray(meta["ego2global"], dtype=np.float64) @ np.asarray(meta["lidar2ego"], dtype=np.float64)
+
+
+def _gt_from_meta(meta: dict) -> SampleGroundTruth:
+    """The sample's GT in the global frame, as the devkit evaluates (the nuScenes LiDAR frame is
+    tilted by ~2 degrees; evaluating in it would shift TP errors slightly, docs/evaluation.md)."""
+    gt = SampleGroundTruth(
+        boxes=meta["boxes"],
+        labels=meta["labels"],
+        attributes=meta["attributes"],
+        num_pts=np.asarray(meta["num_lidar_pts"]) + np.asarray(meta["num_radar_pts"]),
+        ego_xy=meta["ego_xy"],
+    )
+    return gt.transformed(_lidar2global(meta), np.asarray(meta["ego2global"])[:2, 3])
+
+
+def _pred_dict(det) -> dict:
+    d = det.numpy() if hasattr(det, "numpy") else det
+    return {k: np.asarray(d[k]) for k in ("boxes", "scores", "labels")}
+
+
+def eval_frame(batch: Batch, i: int, det: dict, aux: dict, setting: str) -> dict:
+    """The ``viz.logger.EvalFrame`` of sample ``i`` of a batch."""
+    imgs = (batch.images[i].permute(0, 2, 3, 1).clamp(0, 1) * 255).round().to(torch.uint8).cpu().numpy()
+    n = int(batch.points_mask[i].sum())
+    frame = {
+        "points": batch.points[i, :n].cpu().numpy(),
+        "images": imgs,
+        "intrinsics": batch.intrinsics[i].cpu().numpy(),
+        "cam2lidar": batch.cam2lidar[i].cpu().numpy(),
+        "post_rot": batch.post_rot[i].cpu().numpy(),
+        "post_trans": batch.post_trans[i].cpu().numpy(),
+        "lidar_aug": batch.lidar_aug[i].cpu().numpy(),
+        "gt_boxes": batch.meta[i]["boxes"],
+        "gt_labels": batch.meta[i]["labels"],
+        "pred_boxes": det["boxes"],
+        "pred_scores": det["scores"],
+        "pred_labels": det["labels"],
+        "setting": setting,
+        "bev": {
+            k: aux[k][i].detach().float().cpu().numpy()
+            for k in ("camera", "lidar", "fused", "heatmap")
+            if aux.get(k) is not None
+        },
+    }
+    viz = aux.get("viz") or {}
+    if "instances" in viz and i < len(viz["instances"]):
+        frame["instances"] = viz["instances"][i]
+    return frame
+
+
+@torch.no_grad()
+def predict_split(
+    predictor: Predictor,
+    dataset,
+    device: torch.device,
+    batch_size: int = 2,
+    num_workers: int = 0,
+    max_samples: int | None = None,
+    progress: bool = True,
+    desc: str = "eval",
+    on_frame: Callable[[int, dict], None] | None = None,
+    frames: int = 0,
+) -> dict[str, dict]:
+    """Run the predictor over (this rank's shard of) ``dataset``.
+
+    Returns token -> {"gt": SampleGroundTruth, "pred": SamplePredictions, "night": bool}.
+    ``on_frame(frame_index, EvalFrame)`` is called for the first ``frames`` samples (rank 0).
+    """
+    n = len(dataset) if max_samples is None else min(len(dataset), int(max_samples))
+    subset = torch.utils.data.Subset(dataset, range(n))
+    ws, rk = dist_utils.world_size(), dist_utils.rank()
+    sampler = (
+        torch.utils.data.DistributedSampler(subset, num_replicas=ws, rank=rk, shuffle=False)
+        if ws > 1
+        else None
+    )
+    loader = torch.utils.data.DataLoader(
+        subset,
+        batch_size=batch_size,
+        sampler=sampler,
+        shuffle=False,
+        num_workers=num_workers,
+        collate_fn=collate,
+    )
+    out: dict[str, dict] = {}
+    seen = 0
+    for batch in tqdm(loader, desc=desc, unit="batch", disable=not progress or rk != 0, leave=False):
+        dets, aux = predictor(batch.to(device))
+        for i, det in enumerate(dets):
+            meta = batch.meta[i]
+            d = _pred_dict(det)
+            out[meta["token"]] = {
+                "gt": _gt_from_meta(meta),
+                "pred": SamplePredictions(
+                    boxes=d["boxes"], scores=d["scores"], labels=d["labels"]
+                ).transformed(_lidar2global(meta)),
+                "night": bool(meta["night"]),
+            }
+            if on_frame is not None and rk == 0 and seen < frames:
+                on_frame(seen, eval_frame(batch, i, d, aux, desc))
+            seen += 1
+    return out
+
+
+def _gather(results: dict[str, dict]) -> dict[str, dict]:
+    merged: dict[str, dict] = {}
+    for part in dist_utils.all_gather_objects(results):
+        merged.update(part)  # padded duplicates carry identical values
+    return merged
+
+
+def evaluate_setting(results: dict[str, dict], with_breakdown: bool = True) -> dict:
+    gts = {t: r["gt"] for t, r in results.items()}
+    preds = {t: r["pred"] for t, r in results.items()}
+    out = evaluate(gts, preds).to_dict()
+    if with_breakdown:
+        out["breakdown"] = breakdown_metrics(gts, preds, {t: r["night"] for t, r in results.items()})
+    out["num_samples"] = len(results)
+    return out
+
+
+def rce(clean_map: float, noisy_map: float) -> float:
+    """Relative corruption error (Dong et al. 2023); NaN when the clean mAP is 0."""
+    return (clean_map - noisy_map) / clean_map if clean_map > 0 else math.nan
+
+
+def run_robustness(
+    predictor: Predictor,
+    cfg,
+    settings: Sequence[NoiseSetting],
+    device: torch.device,
+    logger=None,
+    frames: int = 0,
+    progress: bool = True,
+    split: str = "val",
+    dataset_fn: Callable[[Corrupt | None], object] | None = None,
+) -> dict:
+    """Evaluate ``predictor`` on ``split`` under each setting; returns the metrics.json dict
+    (complete on rank 0; other ranks return an empty dict).
+
+    ``dataset_fn(corruption)`` builds the evaluation dataset (default: ``build_dataset(cfg, split,
+    train=False, corruption=corruption)``); ``cfg`` needs ``eval`` (batch_size, num_workers,
+    max_samples, seed, breakdown)."""
+    if not any(s.kind == "clean" for s in settings):
+        settings = [NoiseSetting(seed=int(cfg.eval.seed))] + list(settings)
+    metrics: dict = {"spatial": {}, "temporal": {}, "RCE": {"spatial": {}, "temporal": {}}, "skipped": {}}
+    bar = tqdm(settings, desc="settings", unit="setting", disable=not progress or dist_utils.rank() != 0)
+    for idx, setting in enumerate(bar):
+        bar.set_postfix(setting=setting.name)
+        corruption = None if setting.kind == "clean" else Corrupt(setting)
+        if dataset_fn is not None:
+            dataset = dataset_fn(corruption)
+        else:
+            dataset = build_dataset(cfg, split, train=False, corruption=corruption)
+        on_frame = None
+        if logger is not None:
+            base = idx * max(frames, 1)
+
+            def on_frame(i, frame, _base=base):
+                logger.log_eval_frame(_base + i, frame)
+
+        try:
+            local = predict_split(
+                predictor,
+                dataset,
+                device,
+                batch_size=int(cfg.eval.batch_size),
+                num_workers=int(cfg.eval.num_workers),
+                max_samples=cfg.eval.max_samples,
+                progress=progress,
+                desc=setting.name,
+                on_frame=on_frame,
+                frames=frames,
+            )
+        except TemporalLagUnavailable as e:
+            msg = f"{setting.name}: {e}"
+            warnings.warn(f"skipping noise setting {msg}", stacklevel=2)
+            metrics["skipped"][setting.name] = str(e)
+            continue
+        results = _gather(local)
+        if dist_utils.rank() != 0:
+            continue
+        entry = evaluate_setting(results, with_breakdown=bool(cfg.eval.breakdown))
+        entry["setting"] = setting.name
+        if setting.kind == "clean":
+            metrics["clean"] = entry
+        else:
+            metrics[setting.kind][setting.name] = entry
+    if dist_utils.rank() != 0:
+        return {}
+    clean_map = metrics["clean"]["mAP"]
+    graded_names = {s.name for s in settings if s.graded_severity is not None}
+    for kind in ("spatial", "temporal"):
+        series = {}
+        for name, entry in metrics[kind].items():
+            metrics["RCE"][kind][name] = rce(clean_map, entry["mAP"])
+            series[name] = metrics["RCE"][kind][name]
+        graded = [v for n, v in series.items() if n in graded_names]
+        pool = graded if graded else list(series.values())
+        if pool:
+            metrics["RCE"][kind]["mean"] = float(np.nanmean(pool)) if np.isfinite(pool).any() else math.nan
+    return metrics
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        return float(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    return x
+
+
+def write_metrics(metrics: dict, path: str | Path) -> Path:
+    """Write metrics.json atomically (NaN written as NaN, as Python's json does)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(_jsonable(metrics), indent=2, sort_keys=False))
+    tmp.replace(path)
+    return path
