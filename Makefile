@@ -30,7 +30,7 @@ test-slow: install
 
 demo: install
 	$(VENV)/bin/rerun analytics disable >/dev/null 2>&1 || true
-	$(PY) -m contrastalign.cli.demo $(DEMO_ARGS)
+	$(VENV)/bin/contrastalign-train $(DEMO_ARGS)
 
 lint: install
 	$(VENV)/bin/ruff check src tests benchmarks

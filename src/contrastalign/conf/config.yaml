@@ -3,7 +3,19 @@
 defaults:
   - config_schema
   - data: synthetic
+  - backbone: tiny
+  - view_transform: lss
+  - lidar: pillars
+  - fusion: concat
+  - head: transfusion
   - noise: clean
+  - trainer: default
+  - logger: default
+  # Sizes across groups: preset=demo (CPU, minutes), preset=bench (the benchmark runs),
+  # preset=nuscenes (the paper's sizes). Option-specific parts live in preset/<group>/.
+  - preset: demo
+  - optional preset/data: ${preset}_${data}
+  - optional preset/head: ${preset}_${head}
   - _self_
 
 # ContrastAlign knobs (the fusion configs interpolate them; a fusion that ignores one warns).
@@ -12,3 +24,13 @@ k: 8              # Eq. 9, K nearest camera instances; Table 8's best
 temperature: 0.1  # InfoNCE temperature
 seed: 0
 device: auto
+
+hydra:
+  run:
+    dir: outputs/${ca_run_id:}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.num}
+  output_subdir: ${ca_output_subdir:}
+  job:
+    chdir: false

@@ -18,6 +18,8 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
+from contrastalign.config.engine import EvalConfig
+
 __all__ = ["Config", "GridConfig", "ImageConfig", "register_configs"]
 
 
@@ -60,6 +62,7 @@ class Config:
     logger: Any = None
     grid: GridConfig = field(default_factory=GridConfig)
     image: ImageConfig = field(default_factory=ImageConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
     # ContrastAlign knobs, interpolated by the fusion configs.
     tau: float = 0.1  # Eq. 7: BEV IoU threshold for positive pairs; Table 7's best (Alg. 1 says 0.2)
     k: int = 8  # Eq. 9: K nearest camera instances (negatives / retrieval candidates); Table 8's best

@@ -25,7 +25,7 @@ import rerun.blueprint as rrb
 
 from contrastalign.classes import CAMERAS, CLASS_COLORS, CLASSES
 
-__all__ = ["RerunRecorder", "default_blueprint", "camera_image_from_camera"]
+__all__ = ["RerunRecorder", "RerunLogger", "default_blueprint", "camera_image_from_camera", "bev_to_rgb"]
 
 
 def default_blueprint(cam_names=CAMERAS, bev_names=("camera", "lidar", "fused", "heatmap")) -> rrb.Blueprint:
@@ -71,7 +71,7 @@ def _height_colours(z: np.ndarray) -> np.ndarray:
     return (np.stack([t, 1 - np.abs(2 * t - 1), 1 - t], -1) * 255).astype(np.uint8)
 
 
-def _to_uint8_image(a: np.ndarray) -> np.ndarray:
+def bev_to_rgb(a: np.ndarray) -> np.ndarray:
     """A BEV map (H, W) or (C, H, W) -> (H, W, 3) uint8, rows = y flipped so +y is up."""
     a = np.asarray(a, dtype=np.float32)
     if a.ndim == 3:
@@ -170,7 +170,7 @@ class RerunRecorder:
         )
 
     def log_bev(self, name: str, bev: np.ndarray) -> None:
-        self.rec.log(f"bev/{name}", rr.Image(_to_uint8_image(bev)))
+        self.rec.log(f"bev/{name}", rr.Image(bev_to_rgb(bev)))
 
     def log_scalar(self, name: str, value: float) -> None:
         self.rec.log(name, rr.Scalars(float(value)))
@@ -262,3 +262,48 @@ class RerunRecorder:
     def close(self) -> None:
         self.rec.flush()
         self.rec.disconnect()
+
+
+class RerunLogger:
+    """The ``Logger`` interface over a ``RerunRecorder`` (one ``recording.rrd`` per run)."""
+
+    def __init__(self, path: str | Path, max_frames: int = 4):
+        self.recorder = RerunRecorder(path)
+        self.max_frames = int(max_frames)
+
+    def log_scalars(self, scalars: dict[str, float], step: int) -> None:
+        self.recorder.set_step(step)
+        for k, v in scalars.items():
+            self.recorder.log_scalar(k, v)
+
+    def log_bev(self, maps: dict[str, np.ndarray], step: int) -> None:
+        self.recorder.set_step(step)
+        for name, m in maps.items():
+            self.recorder.log_bev(name, m)
+
+    def log_eval_frame(self, frame: int, data) -> None:
+        if frame >= self.max_frames:
+            return
+        r = self.recorder
+        r.set_frame(frame)
+        r.log_points(data["points"])
+        r.log_cameras(
+            data["images"],
+            data["intrinsics"],
+            data["cam2lidar"],
+            data.get("post_rot"),
+            data.get("post_trans"),
+            data.get("lidar_aug"),
+        )
+        r.log_boxes("world/gt", data["gt_boxes"], data["gt_labels"])
+        r.log_boxes("world/pred", data["pred_boxes"], data["pred_labels"], data["pred_scores"])
+        for name, m in (data.get("bev") or {}).items():
+            r.log_bev(name, m)
+        if data.get("instances"):
+            r.log_instances(data["instances"])
+
+    def log_hparams(self, hparams, metrics) -> None:
+        return None
+
+    def close(self) -> None:
+        self.recorder.close()

@@ -1,0 +1,105 @@
+"""``contrastalign-eval``: evaluate a checkpoint under noise settings; print a table, write metrics.json.
+
+    contrastalign-eval checkpoint=outputs/2026-12-13/10-00-00/checkpoints/last.pt
+    contrastalign-eval checkpoint=PATH noise=spatial noise.preset=graphbev_code
+    contrastalign-eval checkpoint=PATH 'eval.noise=[clean,spatial:dong2023:5,temporal:3:lidar]' out=m.json
+    torchrun --standalone --nproc_per_node=2 -m contrastalign.cli.evaluate checkpoint=PATH
+
+``checkpoint``, ``out`` (default: ``<run dir>/eval/metrics.json``) and ``split`` (default val) are
+this tool's arguments; every other argument is a Hydra override, applied on top of the overrides
+the checkpoint was trained with. Overrides that would change the model are refused. A single
+``noise=...`` group override evaluates clean plus that setting; otherwise ``eval.noise`` is used.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from contrastalign.config.compose import ConfigError, compose_config
+
+OWN_ARGS = {"checkpoint": None, "out": None, "split": "val"}
+
+
+def parse_args(argv: list[str]):
+    own, overrides = dict(OWN_ARGS), []
+    for a in argv:
+        key = a.split("=", 1)[0]
+        if "=" in a and key in OWN_ARGS:
+            own[key] = a.split("=", 1)[1]
+        else:
+            overrides.append(a)
+    return own, overrides
+
+
+def evaluate_checkpoint(
+    checkpoint: str, overrides: list[str], out: str | None = None, split: str = "val"
+) -> dict:
+    import torch
+
+    from contrastalign.data.misalign import noise_from_config, parse_noise
+    from contrastalign.engine import distributed as du
+    from contrastalign.engine.checkpoint import CheckpointError, load_checkpoint, load_model_state
+    from contrastalign.engine.run import model_config_diff
+    from contrastalign.evaluation.robustness import run_robustness, write_metrics
+    from contrastalign.evaluation.table import format_metrics_table
+    from contrastalign.models.detector import build_detector
+
+    state = load_checkpoint(checkpoint)
+    base = [o for o in state.get("overrides", []) if not o.startswith(("noise", "eval.", "trainer.resume"))]
+    cfg = compose_config(base + overrides)
+    diff = model_config_diff(state.get("config", ""), cfg)
+    if diff:
+        raise CheckpointError(
+            f"overrides change the model that {checkpoint} was trained as: {', '.join(diff)}; "
+            "evaluate with the training config (data and noise overrides are fine)"
+        )
+    info = du.init_distributed(str(cfg.device))
+    try:
+        torch.manual_seed(int(cfg.seed))
+        model = build_detector(cfg)
+        load_model_state(model, state["model"], str(checkpoint))
+        model.to(info.device).eval()
+        if any(o.split("=", 1)[0] == "noise" for o in overrides):
+            settings = [parse_noise("clean", seed=int(cfg.eval.seed)), noise_from_config(cfg.noise)]
+        else:
+            settings = [parse_noise(s, seed=int(cfg.eval.seed)) for s in cfg.eval.noise]
+        metrics = run_robustness(lambda b: model(b), cfg, settings, info.device, split=split)
+        if info.is_main:
+            out_path = (
+                Path(out) if out else Path(checkpoint).resolve().parent.parent / "eval" / "metrics.json"
+            )
+            metrics["run"] = {
+                "checkpoint": str(checkpoint),
+                "step": int(state.get("step", -1)),
+                "world_size": info.world_size,
+            }
+            write_metrics(metrics, out_path)
+            print(format_metrics_table(metrics))
+            print(f"\nmetrics: {out_path}")
+        return metrics
+    finally:
+        du.destroy()
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if any(a in ("-h", "--help") for a in argv):
+        print(__doc__)
+        return 0
+    own, overrides = parse_args(argv)
+    if not own["checkpoint"]:
+        print("contrastalign-eval: checkpoint=PATH is required (see --help)", file=sys.stderr)
+        return 2
+    from contrastalign.engine.checkpoint import CheckpointError
+
+    try:
+        evaluate_checkpoint(own["checkpoint"], overrides, own["out"], own["split"])
+    except (ConfigError, CheckpointError, FileNotFoundError, ValueError) as e:
+        print(f"contrastalign-eval: error: {e}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,58 @@
+"""Schemas of the ``trainer/`` and ``logger/`` groups, and the top-level ``eval`` node."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from hydra.core.config_store import ConfigStore
+
+
+@dataclass
+class TrainerConfig:
+    max_steps: int = 2000
+    batch_size: int = 2  # per rank
+    num_workers: int = 1
+    # The paper: Adam(W), one-cycle policy, max lr 1e-3, weight decay 0.01.
+    lr: float = 1e-3
+    weight_decay: float = 0.01
+    pct_start: float = 0.4
+    div_factor: float = 10.0
+    final_div_factor: float = 1e3
+    grad_clip: float = 35.0  # BEVFusion
+    autocast: str = "none"  # none | bf16 | fp16
+    deterministic: bool = False
+    threads: int = 0  # torch threads per process; 0 = leave torch's default
+    checkpoint_every: int = 200
+    eval_every: int = 0  # periodic clean evaluation on eval_samples val samples; 0 = off
+    eval_samples: int = 32
+    log_every: int = 10
+    # null | "auto" (this run's checkpoints/last.pt if present) | a path to a checkpoint.
+    resume: str | None = None
+    progress: bool = True
+
+
+@dataclass
+class LoggerConfig:
+    tensorboard: bool = True
+    rerun: bool = True
+    # Evaluation frames written to the recording (points, images, boxes, BEV maps, instances).
+    rerun_frames: int = 4
+
+
+@dataclass
+class EvalConfig:
+    """The final evaluation after training (and ``contrastalign-eval``): one metrics entry per
+    noise setting (grammar in data/misalign.py:parse_noise)."""
+
+    noise: list[str] = field(default_factory=lambda: ["clean", "spatial:dong2023:3", "temporal:3"])
+    batch_size: int = 2
+    num_workers: int = 1
+    max_samples: int | None = None
+    seed: int = 0  # seed of the noise draws (the same for every model)
+    breakdown: bool = True
+
+
+def register(cs: ConfigStore) -> None:
+    cs.store(group="trainer", name="default_schema", node=TrainerConfig)
+    cs.store(group="logger", name="default_schema", node=LoggerConfig)
+    cs.store(group="logger", name="none_schema", node=LoggerConfig)

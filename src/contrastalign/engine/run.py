@@ -1,0 +1,149 @@
+"""Building a run from a composed config: seeding, knob checks, output checks, the trainer.
+
+Shared by ``contrastalign-train`` and ``contrastalign-eval`` (the CLIs stay thin).
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import shutil
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+from hydra.utils import get_class
+from omegaconf import DictConfig, OmegaConf
+
+__all__ = [
+    "KNOBS",
+    "check_knobs",
+    "seed_everything",
+    "check_output_dir",
+    "model_config_diff",
+    "MODEL_SECTIONS",
+    "autocast_dtype",
+    "loader_kwargs",
+]
+
+# Top-level knobs that only some fusions read (DESIGN.md: a knob the fusion ignores must warn).
+KNOBS = ("tau", "k", "temperature")
+# Config sections that shape the model's parameters (a checkpoint must match them).
+MODEL_SECTIONS = ("backbone", "view_transform", "lidar", "fusion", "head", "grid", "image", *KNOBS)
+
+
+def fusion_knobs(cfg: DictConfig) -> tuple[str, ...]:
+    """The knobs the chosen fusion (and its view transform) read."""
+    used = set(getattr(get_class(str(cfg.fusion._target_)), "KNOBS", ()))
+    if cfg.get("view_transform") is not None and "_target_" in cfg.view_transform:
+        used |= set(getattr(get_class(str(cfg.view_transform._target_)), "KNOBS", ()))
+    return tuple(sorted(used))
+
+
+def check_knobs(cfg: DictConfig, task_overrides: list[str]) -> list[str]:
+    """Warn for each override of a knob the chosen fusion ignores; returns the warnings."""
+    used = set(fusion_knobs(cfg))
+    fusion_name = str(cfg.fusion._target_).rsplit(".", 1)[-1]
+    msgs = []
+    for o in task_overrides:
+        key = o.split("=", 1)[0].lstrip("+~")
+        if key in KNOBS and key not in used:
+            msgs.append(
+                f"override '{o}' is ignored by the chosen fusion ({fusion_name} reads "
+                f"{', '.join(sorted(used)) or 'none of tau, k, temperature'}); did you mean fusion=contrastalign?"
+            )
+    for m in msgs:
+        warnings.warn(m, UserWarning, stacklevel=2)
+    return msgs
+
+
+def seed_everything(seed: int, rank: int = 0, deterministic: bool = False) -> None:
+    """Seed Python, NumPy and torch with a per-rank offset; optionally deterministic kernels."""
+    s = int(seed) + 1_000_003 * int(rank)
+    random.seed(s)
+    np.random.seed(s % (2**32))
+    torch.manual_seed(s)
+    if deterministic:
+        torch.use_deterministic_algorithms(True, warn_only=True)
+        torch.backends.cudnn.benchmark = False
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+
+
+def check_output_dir(path: str | Path, min_free_bytes: int = 200 * 1024**2) -> Path:
+    """Fail before training if ``path`` cannot be written or its disk is nearly full."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / ".write_probe"
+        with open(probe, "wb") as f:
+            f.write(b"\0" * 4096)
+            f.flush()
+            os.fsync(f.fileno())
+        probe.unlink()
+    except OSError as e:
+        raise OSError(
+            f"output directory {path} is not writable ({e.strerror or e}); choose another with hydra.run.dir=..."
+        ) from e
+    free = shutil.disk_usage(path).free
+    if free < min_free_bytes:
+        raise OSError(
+            f"output directory {path} has only {free / 1024**2:.0f} MiB free (need at least "
+            f"{min_free_bytes / 1024**2:.0f} MiB for checkpoints and logs); free space or choose another hydra.run.dir"
+        )
+    return path
+
+
+def _flatten(d, prefix=""):
+    out = {}
+    if isinstance(d, dict):
+        for k, v in d.items():
+            out.update(_flatten(v, f"{prefix}{k}."))
+    else:
+        out[prefix[:-1]] = d
+    return out
+
+
+def model_config_diff(saved_yaml: str, cfg: DictConfig, sections=MODEL_SECTIONS) -> list[str]:
+    """Dotted keys in ``sections`` whose values differ between a checkpoint's config and ``cfg``."""
+    if not saved_yaml:
+        return []
+    saved = OmegaConf.to_container(OmegaConf.create(saved_yaml), resolve=False)
+    now = OmegaConf.to_container(cfg, resolve=True)
+    diff = []
+    for sec in sections:
+        a = _flatten(saved.get(sec), f"{sec}.") if isinstance(saved.get(sec), dict) else {sec: saved.get(sec)}
+        b = _flatten(now.get(sec), f"{sec}.") if isinstance(now.get(sec), dict) else {sec: now.get(sec)}
+        for key in sorted(set(a) | set(b)):
+            if a.get(key) != b.get(key):
+                diff.append(f"{key} ({a.get(key)!r} -> {b.get(key)!r})")
+    return diff
+
+
+def autocast_dtype(name: str) -> torch.dtype | None:
+    table = {"none": None, "bf16": torch.bfloat16, "fp16": torch.float16}
+    if name not in table:
+        raise ValueError(f"trainer.autocast must be one of {sorted(table)}, got {name!r}")
+    return table[name]
+
+
+def _worker_init(_worker_id: int) -> None:
+    # One thread per data worker: the model's threads do the heavy lifting.
+    torch.set_num_threads(1)
+
+
+def loader_kwargs(batch_size: int, num_workers: int, device: torch.device) -> dict:
+    from contrastalign.data.collate import collate
+
+    kw = {
+        "batch_size": int(batch_size),
+        "num_workers": int(num_workers),
+        "collate_fn": collate,
+        "pin_memory": device.type == "cuda",
+        "worker_init_fn": _worker_init,
+    }
+    if num_workers > 0:
+        # A dead or stuck worker raises instead of hanging the run.
+        kw["timeout"] = 600
+        kw["prefetch_factor"] = 2
+    return kw

@@ -1,0 +1,88 @@
+"""``FusionDetector``: camera branch + LiDAR branch -> fusion -> head.
+
+Data flow (shapes for B samples, 6 cameras):
+    images (B, 6, 3, H, W) -> image encoder -> (B, 6, C_img, H/s, W/s) -> view transform -> camera BEV (B, C_cam, Hb, Wb)
+    points (B, N, 5)       -> LiDAR encoder                                          -> LiDAR BEV  (B, C_lid, Hb, Wb)
+    fusion(camera BEV, LiDAR BEV, batch) -> fused BEV (B, C_f, Hb, Wb) -> head (decoder + TransFusion/CenterPoint)
+
+Training returns a dict of named, weighted losses (the trainer sums them). Evaluation returns
+``(detections, aux)``: one ``Detections`` per sample in the LiDAR frame, and ``aux`` with the BEV
+maps (``camera``, ``lidar``, ``fused``, ``heatmap``; (B, C, Hb, Wb) tensors) and the fusion's ``viz``.
+A branch the fusion does not use is neither built nor run.
+"""
+
+from __future__ import annotations
+
+import torch
+from hydra.utils import instantiate
+from torch import nn
+
+from contrastalign.data.collate import Batch
+from contrastalign.models.types import Detections
+
+__all__ = ["FusionDetector", "build_detector"]
+
+
+class FusionDetector(nn.Module):
+    def __init__(self, image_encoder, view_transform, lidar_encoder, fusion, head):
+        super().__init__()
+        self.image_encoder = image_encoder
+        self.view_transform = view_transform
+        self.lidar_encoder = lidar_encoder
+        self.fusion = fusion
+        self.head = head
+
+    def camera_bev(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        B, N = batch.images.shape[:2]
+        feats = self.image_encoder(batch.images.flatten(0, 1))
+        feats = feats.view(B, N, *feats.shape[1:])
+        # A zero-filled (missing) camera contributes no features.
+        feats = feats * batch.image_valid.to(feats.dtype)[:, :, None, None, None]
+        out = self.view_transform(feats, batch)
+        return out.bev, out.losses
+
+    def forward(self, batch: Batch):
+        losses: dict[str, torch.Tensor] = {}
+        cam_bev = lidar_bev = None
+        if self.fusion.needs_camera:
+            cam_bev, vt_losses = self.camera_bev(batch)
+            losses.update(vt_losses)
+        if self.fusion.needs_lidar:
+            lidar_bev = self.lidar_encoder(batch)
+        fused = self.fusion(cam_bev, lidar_bev, batch)
+        preds = self.head(fused.bev)
+        if self.training:
+            losses.update(fused.losses)
+            losses.update(self.head.loss(preds, batch))
+            return losses
+        detections: list[Detections] = self.head.decode(preds)
+        aux = {"fused": fused.bev, "heatmap": preds.get("heatmap"), "viz": fused.viz}
+        if cam_bev is not None:
+            aux["camera"] = cam_bev
+        if lidar_bev is not None:
+            aux["lidar"] = lidar_bev
+        return detections, aux
+
+
+def build_detector(cfg) -> FusionDetector:
+    """Instantiate the parts named by ``cfg.backbone``, ``cfg.view_transform``, ``cfg.lidar``,
+    ``cfg.fusion`` and ``cfg.head``, passing each the channel count of the part before it."""
+    fusion_cls = _target_class(cfg.fusion)
+    image_encoder = view_transform = lidar_encoder = None
+    cam_ch = lidar_ch = 0
+    if fusion_cls.needs_camera:
+        image_encoder = instantiate(cfg.backbone)
+        view_transform = instantiate(cfg.view_transform, in_channels=image_encoder.out_channels)
+        cam_ch = view_transform.out_channels
+    if fusion_cls.needs_lidar:
+        lidar_encoder = instantiate(cfg.lidar)
+        lidar_ch = lidar_encoder.out_channels
+    fusion = instantiate(cfg.fusion, camera_channels=cam_ch, lidar_channels=lidar_ch)
+    head = instantiate(cfg.head, in_channels=fusion.out_channels)
+    return FusionDetector(image_encoder, view_transform, lidar_encoder, fusion, head)
+
+
+def _target_class(node):
+    from hydra.utils import get_class
+
+    return get_class(str(node._target_))

@@ -1,0 +1,82 @@
+"""BEVFusion's ConvFuser, and the single-modality baselines.
+
+ConvFuser (BEVFusion): ``Conv2d(sum(in), out, 3, padding=1, bias=False) -> BN -> ReLU`` applied to
+``cat([camera_bev, lidar_bev], dim=1)``; nuScenes sizes: 80 + 256 -> 256.
+
+Every fusion has the same interface (see ``docs/architecture.md``): it receives both BEVs (or
+None for a modality it does not use), the batch and the targets, and returns a
+``FusionOutput`` (fused BEV, named auxiliary losses, visualisation data). ``needs_camera`` /
+``needs_lidar`` tell the detector which branches to build and run.
+"""
+
+from __future__ import annotations
+
+import abc
+
+import torch
+from torch import nn
+
+from contrastalign.models.types import FusionOutput
+
+__all__ = ["Fusion", "ConvFuser", "ConcatFusion", "LidarOnlyFusion", "CameraOnlyFusion"]
+
+
+class Fusion(nn.Module, abc.ABC):
+    needs_camera: bool = True
+    needs_lidar: bool = True
+    out_channels: int
+
+    @abc.abstractmethod
+    def forward(self, camera_bev, lidar_bev, batch, targets=None) -> FusionOutput:
+        """camera_bev (B, C_cam, H, W) or None; lidar_bev (B, C_lidar, H, W) or None."""
+
+
+class ConvFuser(nn.Sequential):
+    """(B, sum(in_channels), H, W) -> (B, out_channels, H, W)."""
+
+    def __init__(self, in_channels: int, out_channels: int):
+        super().__init__(
+            nn.Conv2d(in_channels, out_channels, 3, padding=1, bias=False),
+            nn.BatchNorm2d(out_channels),
+            nn.ReLU(inplace=True),
+        )
+
+
+class ConcatFusion(Fusion):
+    """``fusion=concat``: ConvFuser on ``cat([camera_bev, lidar_bev])``."""
+
+    def __init__(self, camera_channels: int, lidar_channels: int, out_channels: int = 256):
+        super().__init__()
+        self.out_channels = int(out_channels)
+        self.fuser = ConvFuser(camera_channels + lidar_channels, out_channels)
+
+    def forward(self, camera_bev, lidar_bev, batch, targets=None) -> FusionOutput:
+        return FusionOutput(bev=self.fuser(torch.cat([camera_bev, lidar_bev], dim=1)))
+
+
+class LidarOnlyFusion(Fusion):
+    """``fusion=lidar_only``: the LiDAR BEV alone (the camera branch is not built)."""
+
+    needs_camera = False
+
+    def __init__(self, camera_channels: int, lidar_channels: int, out_channels: int = 256):
+        super().__init__()
+        self.out_channels = int(out_channels)
+        self.fuser = ConvFuser(lidar_channels, out_channels)
+
+    def forward(self, camera_bev, lidar_bev, batch, targets=None) -> FusionOutput:
+        return FusionOutput(bev=self.fuser(lidar_bev))
+
+
+class CameraOnlyFusion(Fusion):
+    """``fusion=camera_only``: the camera BEV alone (the LiDAR branch is not built)."""
+
+    needs_lidar = False
+
+    def __init__(self, camera_channels: int, lidar_channels: int, out_channels: int = 256):
+        super().__init__()
+        self.out_channels = int(out_channels)
+        self.fuser = ConvFuser(camera_channels, out_channels)
+
+    def forward(self, camera_bev, lidar_bev, batch, targets=None) -> FusionOutput:
+        return FusionOutput(bev=self.fuser(camera_bev))
