@@ -16,6 +16,7 @@ defaults:
   - preset: demo
   - optional preset/data: ${preset}_${data}
   - optional preset/head: ${preset}_${head}
+  - optional preset/fusion: ${preset}_${fusion}
   - _self_
 
 # ContrastAlign knobs (the fusion configs interpolate them; a fusion that ignores one warns).

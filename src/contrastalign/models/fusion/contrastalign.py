@@ -1,0 +1,478 @@
+"""ContrastAlign's InstanceFusion (Section 4.3, Algorithm 1), and the ``instances_only`` ablation.
+
+Per sample, with N LiDAR proposals (L-Instance) and M camera proposals (C-Instance):
+
+Training (the contrastive loss):
+1. ``IoU = rotated BEV IoU (N x M)`` (Eq. 7: ``f_IoU(B_C, B_L)``).
+2. A positive pair is a LiDAR proposal and the camera proposal with which it has its best IoU,
+   when that IoU > ``tau`` (Eq. 7-8).
+3. Its negatives are the ``k`` camera proposals nearest in BEV to the positive camera proposal,
+   excluding itself (Eq. 9-10; "we select the K nearest neighboring instance features around
+   the camera positive samples as negative samples"). Camera proposals that overlap the positive
+   one with IoU > ``tau`` are duplicates of the same object and are not used as negatives (a
+   choice the paper leaves open; docs/methods.md).
+4. InfoNCE over cosine similarities with temperature ``temperature``. ``loss_form="infonce"``
+   (default): the denominator holds the positive and the k negatives (standard InfoNCE);
+   ``loss_form="eq10"``: the paper's Eq. 10 as printed, negatives only in the denominator.
+
+Training and inference (the retrieval, the same path in both):
+5. Each LiDAR proposal takes its ``k`` nearest camera proposals by BEV centre distance and their
+   cosine similarities; the most similar one above ``match_threshold`` is its aligned camera
+   instance ("LiDAR instance features calculate similarity scores with K neighboring camera
+   instances and select the instance feature with the highest score").
+6. The aligned camera instance's RoI feature, projected to ``instance_channels`` and scaled by
+   the similarity, is written into a BEV tensor at the *LiDAR* instance's footprint (an oriented
+   Gaussian, ``instances.splat_instances``), plus one channel holding the similarity. That tensor
+   is concatenated with the camera and LiDAR BEVs before the ConvFuser ("positive samples are
+   concatenated with the BEV features along the channel dimensions").
+
+GT boxes may be added to both proposal sets in training (``gt_rois``; jittered for the camera
+set) so that the contrastive loss has positives before the proposal heads are trained. They are
+used for the loss only: retrieval and fusion use the predicted proposals, as at inference.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from contrastalign.geometry.grid import BEVGrid
+from contrastalign.geometry.iou import rotated_iou_bev
+from contrastalign.models.fusion.concat import ConvFuser, Fusion
+from contrastalign.models.fusion.instances import (
+    ProposalHead,
+    Proposals,
+    RoIEmbedding,
+    pad_proposals,
+    sample_roi_features,
+    splat_instances,
+)
+from contrastalign.models.types import FusionOutput
+
+__all__ = [
+    "positive_pairs",
+    "knn_negatives",
+    "info_nce",
+    "retrieve",
+    "ContrastAlignFusion",
+    "InstancesOnlyFusion",
+]
+
+
+# ----------------------------------------------------------------------------- pure functions
+def positive_pairs(lidar_boxes: Tensor, camera_boxes: Tensor, tau: float) -> tuple[Tensor, Tensor, Tensor]:
+    """Eq. 7: for each LiDAR box its best-IoU camera box, kept when IoU > tau.
+
+    Args: lidar_boxes (N, >=7), camera_boxes (M, >=7) (valid boxes only).
+    Returns: (lidar index (P,), camera index (P,), IoU (P,)) with P <= N.
+    """
+    N, M = len(lidar_boxes), len(camera_boxes)
+    dev = lidar_boxes.device
+    if N == 0 or M == 0:
+        e = torch.zeros(0, dtype=torch.long, device=dev)
+        return e, e, torch.zeros(0, device=dev)
+    iou = rotated_iou_bev(lidar_boxes.detach().float(), camera_boxes.detach().float())  # (N, M)
+    best, j = iou.max(dim=1)
+    keep = best > tau
+    i = torch.arange(N, device=dev)[keep]
+    return i, j[keep], best[keep]
+
+
+def knn_negatives(camera_xy: Tensor, anchor: Tensor, k: int, exclude: Tensor | None = None) -> Tensor:
+    """Eq. 9: the k camera proposals nearest (BEV centre distance) to each anchor camera proposal,
+    excluding the anchor itself and any ``exclude``d proposal.
+
+    Args:
+        camera_xy: (M, 2) centres; anchor: (P,) indices into them; exclude: (P, M) bool or None.
+    Returns: (P, k) indices, -1 where fewer than k candidates exist (nearest first).
+    """
+    P, M = len(anchor), len(camera_xy)
+    if P == 0 or k <= 0:
+        return torch.full((P, max(k, 0)), -1, dtype=torch.long, device=camera_xy.device)
+    d = torch.cdist(camera_xy[anchor].float(), camera_xy.float())  # (P, M)
+    d[torch.arange(P, device=d.device), anchor] = float("inf")
+    if exclude is not None:
+        d = d.masked_fill(exclude, float("inf"))
+    kk = min(k, M)
+    dist, idx = d.topk(kk, dim=1, largest=False)
+    idx = torch.where(torch.isfinite(dist), idx, torch.full_like(idx, -1))
+    if kk < k:
+        idx = torch.cat([idx, torch.full((P, k - kk), -1, dtype=torch.long, device=idx.device)], 1)
+    return idx
+
+
+def info_nce(
+    z_l: Tensor, z_pos: Tensor, z_neg: Tensor, neg_valid: Tensor, temperature: float, form: str = "infonce"
+) -> Tensor:
+    """Mean InfoNCE over P positive pairs, on cosine similarities / temperature.
+
+    Args:
+        z_l: (P, D) LiDAR embeddings; z_pos: (P, D) their positive camera embeddings;
+        z_neg: (P, K, D) negative camera embeddings; neg_valid: (P, K) bool.
+        form: ``infonce``: -log(e^s+ / (e^s+ + sum e^s-)); ``eq10``: -log(e^s+ / sum e^s-)
+            (the paper's Eq. 10; pairs without any valid negative are skipped there).
+    Returns: a scalar (0 with a graph when P = 0).
+    """
+    if z_l.shape[0] == 0:
+        return z_l.sum() * 0.0
+    zl = F.normalize(z_l, dim=-1)
+    s_pos = (zl * F.normalize(z_pos, dim=-1)).sum(-1) / temperature  # (P,)
+    s_neg = torch.einsum("pd,pkd->pk", zl, F.normalize(z_neg, dim=-1)) / temperature  # (P, K)
+    s_neg = s_neg.masked_fill(~neg_valid, float("-inf"))
+    if form == "infonce":
+        logits = torch.cat([s_pos[:, None], s_neg], 1)
+        return (torch.logsumexp(logits, 1) - s_pos).mean()
+    if form == "eq10":
+        has = neg_valid.any(1)
+        if not has.any():
+            return z_l.sum() * 0.0
+        return (torch.logsumexp(s_neg[has], 1) - s_pos[has]).mean()
+    raise ValueError(f"loss_form must be 'infonce' or 'eq10', got {form!r}")
+
+
+def retrieve(
+    z_l: Tensor, z_c: Tensor, lidar_xy: Tensor, camera_xy: Tensor, k: int, threshold: float
+) -> tuple[Tensor, Tensor, Tensor]:
+    """For each LiDAR instance: its k nearest camera instances (BEV centre distance), cosine
+    similarities, and the best one above ``threshold``.
+
+    Args: z_l (N, D), z_c (M, D), lidar_xy (N, 2), camera_xy (M, 2), valid instances only.
+    Returns: (match (N,) camera index or -1, similarity (N,) of the match (0 if none),
+        candidates (N, k) indices, -1 padded).
+    """
+    N, M = len(z_l), len(z_c)
+    dev = z_l.device
+    if N == 0 or M == 0 or k <= 0:
+        return (
+            torch.full((N,), -1, dtype=torch.long, device=dev),
+            z_l.new_zeros(N),
+            torch.full((N, max(k, 0)), -1, dtype=torch.long, device=dev),
+        )
+    kk = min(k, M)
+    d = torch.cdist(lidar_xy.float(), camera_xy.float())
+    _, cand = d.topk(kk, dim=1, largest=False)  # (N, kk)
+    sims = torch.einsum("nd,nkd->nk", F.normalize(z_l, dim=-1), F.normalize(z_c, dim=-1)[cand])
+    best, pos = sims.max(dim=1)
+    match = torch.gather(cand, 1, pos[:, None]).squeeze(1)
+    ok = best > threshold
+    match = torch.where(ok, match, torch.full_like(match, -1))
+    sim = torch.where(ok, best, torch.zeros_like(best))
+    if kk < k:
+        cand = torch.cat([cand, torch.full((N, k - kk), -1, dtype=torch.long, device=dev)], 1)
+    return match, sim, cand
+
+
+def _graph_anchor(*tensors: Tensor) -> Tensor:
+    """A zero that depends on ``tensors``: added where a batch has no match (or no positive), it
+    keeps every parameter in the autograd graph, which DistributedDataParallel requires."""
+    return sum(t.sum() for t in tensors) * 0.0
+
+
+def _jitter_boxes(boxes: Tensor, centre_std: float, size_std: float, yaw_std: float) -> Tensor:
+    out = boxes.clone()
+    out[:, :2] += torch.randn_like(out[:, :2]) * centre_std
+    out[:, 3:6] *= torch.exp(torch.randn_like(out[:, 3:6]) * size_std)
+    out[:, 6] += torch.randn_like(out[:, 6]) * yaw_std
+    return out
+
+
+# ----------------------------------------------------------------------------- modules
+class _InstanceBase(Fusion):
+    """Shared by ContrastAlign and instances_only: the two proposal heads and RoI features."""
+
+    def __init__(
+        self,
+        camera_channels: int,
+        lidar_channels: int,
+        out_channels: int,
+        xbound: Sequence[float],
+        ybound: Sequence[float],
+        num_proposals: int,
+        peak_kernel: int,
+        proposal_channels: int,
+        instance_channels: int,
+        instance_loss_weight: float,
+        splat_sigma_scale: float,
+        splat_radius_cells: int,
+        proposal_stride: int = 1,
+    ):
+        super().__init__()
+        self.grid = BEVGrid.from_bounds(xbound, ybound)
+        self.out_channels = int(out_channels)
+        kw = dict(
+            num_proposals=num_proposals,
+            peak_kernel=peak_kernel,
+            shared_channels=proposal_channels,
+            head_channels=proposal_channels,
+            stride=proposal_stride,
+        )
+        self.lidar_instance = ProposalHead(lidar_channels, xbound, ybound, **kw)  # L-Instance
+        self.camera_instance = ProposalHead(camera_channels, xbound, ybound, **kw)  # C-Instance
+        self.instance_loss_weight = float(instance_loss_weight)
+        self.instance_channels = int(instance_channels)
+        self.splat_sigma_scale = float(splat_sigma_scale)
+        self.splat_radius_cells = int(splat_radius_cells)
+
+    def _proposal_losses(self, preds_l, preds_c, batch) -> dict[str, Tensor]:
+        out = {}
+        for name, head, preds in (
+            ("lidar_instance", self.lidar_instance, preds_l),
+            ("camera_instance", self.camera_instance, preds_c),
+        ):
+            for k, v in head.loss(preds, batch).items():
+                out[f"loss_{name}_{k.removeprefix('loss_')}"] = self.instance_loss_weight * v
+        return out
+
+    def _splat(self, values: Tensor, boxes: Tensor, weights: Tensor) -> Tensor:
+        return splat_instances(
+            values, boxes, weights, self.grid, self.splat_sigma_scale, self.splat_radius_cells
+        )
+
+
+class ContrastAlignFusion(_InstanceBase):
+    """``fusion=contrastalign``: L-/C-Instance + InstanceFusion + ConvFuser.
+
+    Args (defaults in conf/fusion/contrastalign.yaml, with their sources):
+        tau: IoU threshold for positives (Eq. 7; Table 7's best 0.1).
+        k: nearest camera instances (negatives, Eq. 9, and retrieval candidates; Table 8's best 8).
+        temperature: InfoNCE temperature.
+        loss_weight: weight of the contrastive loss (the official code's commented-out 0.1).
+        loss_form: ``infonce`` | ``eq10``.
+        match_threshold: minimum cosine similarity for a retrieval match.
+        embed_dim, embed_hidden: the contrastive space and the RoI MLPs' width.
+        gt_rois: add GT boxes to both proposal sets in training (loss only); camera GT RoIs are
+            jittered by ``gt_roi_jitter`` (centre std m, log-size std, yaw std rad).
+        instance_fusion: False gives ``instances_only`` behaviour (see that class).
+    """
+
+    KNOBS = ("tau", "k", "temperature")
+
+    def __init__(
+        self,
+        camera_channels: int,
+        lidar_channels: int,
+        out_channels: int = 256,
+        xbound: Sequence[float] = (-54.0, 54.0, 0.6),
+        ybound: Sequence[float] = (-54.0, 54.0, 0.6),
+        tau: float = 0.1,
+        k: int = 8,
+        temperature: float = 0.1,
+        loss_weight: float = 0.1,
+        loss_form: str = "infonce",
+        match_threshold: float = 0.3,
+        num_proposals: int = 200,
+        peak_kernel: int = 5,
+        proposal_channels: int = 64,
+        proposal_stride: int = 1,
+        embed_dim: int = 128,
+        embed_hidden: int = 256,
+        instance_channels: int = 64,
+        instance_loss_weight: float = 1.0,
+        gt_rois: bool = True,
+        gt_roi_jitter: Sequence[float] = (0.3, 0.05, 0.05),
+        splat_sigma_scale: float = 0.5,
+        splat_radius_cells: int = 4,
+        viz_score_threshold: float = 0.1,
+    ):
+        super().__init__(
+            camera_channels,
+            lidar_channels,
+            out_channels,
+            xbound,
+            ybound,
+            num_proposals,
+            peak_kernel,
+            proposal_channels,
+            instance_channels,
+            instance_loss_weight,
+            splat_sigma_scale,
+            splat_radius_cells,
+            proposal_stride,
+        )
+        if loss_form not in ("infonce", "eq10"):
+            raise ValueError(f"fusion.loss_form must be 'infonce' or 'eq10', got {loss_form!r}")
+        if temperature <= 0:
+            raise ValueError(f"temperature must be > 0, got {temperature}")
+        self.tau, self.k, self.temperature = float(tau), int(k), float(temperature)
+        self.loss_weight, self.loss_form = float(loss_weight), loss_form
+        self.match_threshold = float(match_threshold)
+        self.gt_rois = bool(gt_rois)
+        self.gt_roi_jitter = tuple(float(v) for v in gt_roi_jitter)
+        self.viz_score_threshold = float(viz_score_threshold)
+        self.embed_lidar = RoIEmbedding(5 * lidar_channels, embed_dim, embed_hidden)
+        self.embed_camera = RoIEmbedding(5 * camera_channels, embed_dim, embed_hidden)
+        self.value_camera = nn.Linear(5 * camera_channels, instance_channels)
+        self.fuser = ConvFuser(camera_channels + lidar_channels + instance_channels + 1, out_channels)
+
+    def forward(self, camera_bev, lidar_bev, batch, targets=None) -> FusionOutput:
+        preds_l = self.lidar_instance(lidar_bev)
+        preds_c = self.camera_instance(camera_bev)
+        props_l = self.lidar_instance.proposals(preds_l)
+        props_c = self.camera_instance.proposals(preds_c)
+        losses: dict[str, Tensor] = {}
+        viz: dict = {}
+        if self.training:
+            losses.update(self._proposal_losses(preds_l, preds_c, batch))
+            losses["loss_align"] = self.loss_weight * self._contrastive_loss(
+                camera_bev, lidar_bev, props_l, props_c, batch, viz
+            )
+
+        # Retrieval + fusion on the predicted proposals (identical in training and inference).
+        f_l = sample_roi_features(lidar_bev, props_l.boxes, self.grid)  # (B, N, 5 C_l)
+        f_c = sample_roi_features(camera_bev, props_c.boxes, self.grid)  # (B, M, 5 C_c)
+        z_l, z_c = self.embed_lidar(f_l), self.embed_camera(f_c)
+        v_c = self.value_camera(f_c)  # (B, M, C_inst)
+        B, N = props_l.scores.shape
+        gathered = v_c.new_zeros(B, N, self.instance_channels)
+        weight = v_c.new_zeros(B, N)
+        matches = []
+        for b in range(B):
+            li = props_l.valid[b].nonzero().squeeze(1)
+            ci = props_c.valid[b].nonzero().squeeze(1)
+            match, sim, cand = retrieve(
+                z_l[b, li],
+                z_c[b, ci],
+                props_l.boxes[b, li, :2],
+                props_c.boxes[b, ci, :2],
+                self.k,
+                self.match_threshold,
+            )
+            ok = match >= 0
+            gathered[b, li[ok]] = v_c[b, ci[match[ok]]]
+            weight[b, li[ok]] = sim[ok]
+            matches.append((li, ci, match, sim, cand))
+        gathered = gathered + _graph_anchor(v_c, z_l, z_c)
+        inst = self._splat(
+            torch.cat([gathered * weight[..., None], weight[..., None]], -1),
+            props_l.boxes,
+            (weight > 0).to(weight.dtype),
+        )
+        fused = self.fuser(torch.cat([camera_bev, lidar_bev, inst], 1))
+        viz["instances"] = self._viz(props_l, props_c, matches, viz.pop("_train", None))
+        return FusionOutput(bev=fused, losses=losses, viz=viz)
+
+    def _contrastive_loss(
+        self, camera_bev, lidar_bev, props_l: Proposals, props_c: Proposals, batch, viz
+    ) -> Tensor:
+        if self.gt_rois:
+            cam_gt = [
+                _jitter_boxes(torch.nan_to_num(g.to(camera_bev.device).float()), *self.gt_roi_jitter)
+                for g in batch.gt_boxes
+            ]
+            props_l = pad_proposals(props_l, batch.gt_boxes, batch.gt_labels)
+            props_c = pad_proposals(props_c, cam_gt, batch.gt_labels)
+        f_l = sample_roi_features(lidar_bev, props_l.boxes, self.grid)
+        f_c = sample_roi_features(camera_bev, props_c.boxes, self.grid)
+        z_l_all, z_c_all = self.embed_lidar(f_l), self.embed_camera(f_c)
+        zl, zp, zn, nv = [], [], [], []
+        train_viz = []
+        for b in range(len(f_l)):
+            li = props_l.valid[b].nonzero().squeeze(1)
+            ci = props_c.valid[b].nonzero().squeeze(1)
+            bl, bc = props_l.boxes[b, li], props_c.boxes[b, ci]
+            pi, pj, _ = positive_pairs(bl, bc, self.tau)
+            exclude = None
+            if len(pi) and len(ci):
+                # Camera proposals overlapping the positive one are the same object: not negatives.
+                exclude = rotated_iou_bev(bc[pj].detach().float(), bc.detach().float()) > self.tau
+            neg = knn_negatives(bc[:, :2], pj, self.k, exclude)  # (P, k) into ci
+            z_c = z_c_all[b, ci]
+            zl.append(z_l_all[b, li[pi]])
+            zp.append(z_c[pj])
+            zn.append(z_c[neg.clamp(min=0)] if len(ci) else z_c.new_zeros(len(pi), self.k, z_c.shape[-1]))
+            nv.append(neg >= 0)
+            train_viz.append((bl, bc, pi, pj, neg))
+        viz["_train"] = train_viz
+        return info_nce(
+            torch.cat(zl), torch.cat(zp), torch.cat(zn), torch.cat(nv), self.temperature, self.loss_form
+        )
+
+    @torch.no_grad()
+    def _viz(self, props_l: Proposals, props_c: Proposals, matches, train_viz) -> list[dict]:
+        """Per sample, NumPy: proposals above ``viz_score_threshold``, matches, candidates and
+        (training) positives/negatives, in the layout ``viz/rerun.py:log_instances`` reads."""
+        out = []
+        for b, (li, ci, match, sim, cand) in enumerate(matches):
+            keep_l = props_l.scores[b, li] >= self.viz_score_threshold
+            keep_c = props_c.scores[b, ci] >= self.viz_score_threshold
+            # Re-index camera proposals to the kept subset (-1 for dropped ones).
+            remap = torch.full((len(ci),), -1, dtype=torch.long, device=ci.device)
+            remap[keep_c] = torch.arange(int(keep_c.sum()), device=ci.device)
+
+            def rm(idx):
+                return torch.where(idx >= 0, remap[idx.clamp(min=0)], idx)
+
+            entry = {
+                "lidar_boxes": props_l.boxes[b, li[keep_l]].cpu().numpy(),
+                "camera_boxes": props_c.boxes[b, ci[keep_c]].cpu().numpy(),
+                "lidar_scores": props_l.scores[b, li[keep_l]].cpu().numpy(),
+                "camera_scores": props_c.scores[b, ci[keep_c]].cpu().numpy(),
+                "match": rm(match[keep_l]).cpu().numpy(),
+                "similarity": sim[keep_l].float().cpu().numpy(),
+                "candidates": rm(cand[keep_l]).cpu().numpy(),
+            }
+            if train_viz is not None:
+                bl, bc, pi, pj, neg = train_viz[b]
+                entry["train_lidar_boxes"] = bl.cpu().numpy()
+                entry["train_camera_boxes"] = bc.cpu().numpy()
+                entry["positives"] = torch.stack([pi, pj], 1).cpu().numpy()
+                entry["negatives"] = neg.cpu().numpy()
+            out.append(entry)
+        return out
+
+
+class InstancesOnlyFusion(_InstanceBase):
+    """``fusion=instances_only`` (Table 6, middle row: C.L. without I.F.): the L-/C-Instance heads
+    and their RoI features are added to the BEV, each at its own proposal's footprint, without
+    contrastive alignment or retrieval; then the ConvFuser."""
+
+    def __init__(
+        self,
+        camera_channels: int,
+        lidar_channels: int,
+        out_channels: int = 256,
+        xbound: Sequence[float] = (-54.0, 54.0, 0.6),
+        ybound: Sequence[float] = (-54.0, 54.0, 0.6),
+        num_proposals: int = 200,
+        peak_kernel: int = 5,
+        proposal_channels: int = 64,
+        proposal_stride: int = 1,
+        instance_channels: int = 64,
+        instance_loss_weight: float = 1.0,
+        splat_sigma_scale: float = 0.5,
+        splat_radius_cells: int = 4,
+    ):
+        super().__init__(
+            camera_channels,
+            lidar_channels,
+            out_channels,
+            xbound,
+            ybound,
+            num_proposals,
+            peak_kernel,
+            proposal_channels,
+            instance_channels,
+            instance_loss_weight,
+            splat_sigma_scale,
+            splat_radius_cells,
+            proposal_stride,
+        )
+        self.value_lidar = nn.Linear(5 * lidar_channels, instance_channels)
+        self.value_camera = nn.Linear(5 * camera_channels, instance_channels)
+        self.fuser = ConvFuser(camera_channels + lidar_channels + 2 * instance_channels, out_channels)
+
+    def forward(self, camera_bev, lidar_bev, batch, targets=None) -> FusionOutput:
+        preds_l = self.lidar_instance(lidar_bev)
+        preds_c = self.camera_instance(camera_bev)
+        props_l = self.lidar_instance.proposals(preds_l)
+        props_c = self.camera_instance.proposals(preds_c)
+        losses = self._proposal_losses(preds_l, preds_c, batch) if self.training else {}
+        v_l = self.value_lidar(sample_roi_features(lidar_bev, props_l.boxes, self.grid))
+        v_c = self.value_camera(sample_roi_features(camera_bev, props_c.boxes, self.grid))
+        inst_l = self._splat(v_l, props_l.boxes, props_l.scores * props_l.valid)
+        inst_c = self._splat(v_c, props_c.boxes, props_c.scores * props_c.valid)
+        fused = self.fuser(torch.cat([camera_bev, lidar_bev, inst_l, inst_c], 1))
+        return FusionOutput(bev=fused, losses=losses, viz={})
