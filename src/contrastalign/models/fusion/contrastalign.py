@@ -402,7 +402,7 @@ class ContrastAlignFusion(_InstanceBase):
             remap = torch.full((len(ci),), -1, dtype=torch.long, device=ci.device)
             remap[keep_c] = torch.arange(int(keep_c.sum()), device=ci.device)
 
-            def rm(idx):
+            def rm(idx, remap=remap):
                 return torch.where(idx >= 0, remap[idx.clamp(min=0)], idx)
 
             entry = {
