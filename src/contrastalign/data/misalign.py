@@ -46,6 +46,7 @@ __all__ = [
     "DONG2023_ROT",
     "TEMPORAL_SWEEPS",
     "SWEEP_HZ",
+    "projected_displacement",
 ]
 
 # Dong et al. 2023 (3D_Corruptions_AD), spatial_alignment_noise: per-severity stds before the x2.
@@ -277,3 +278,31 @@ class Corrupt:
         if s.kind == "spatial":
             sample = sample.replace(cam2lidar=perturb_cam2lidar(sample.cam2lidar, s, sample.token))
         return sample
+
+
+def projected_displacement(sample: Sample, setting: NoiseSetting, max_depth: float = 80.0) -> np.ndarray:
+    """Pixel displacement of the sample's LiDAR points when projected with the corrupted
+    ``cam2lidar`` instead of the true one, over every (point, camera) pair where the point is in
+    front of the camera and inside the image under both. Returns (P,) pixels (image as stored).
+
+    This is what a spatial setting does to LiDAR-to-image projection (DepthLSS, LocalAlign);
+    ``docs/evaluation.md`` lists its median per preset.
+    """
+    corrupted = perturb_cam2lidar(sample.cam2lidar, setting, sample.token)
+    H, W = sample.image_size
+    pts = np.c_[sample.points[:, :3].astype(np.float64), np.ones(len(sample.points))]
+    pts = pts @ np.linalg.inv(sample.lidar_aug).T
+    out = []
+    for c in range(len(sample.cam_names)):
+        uv = []
+        for T in (sample.cam2lidar[c], corrupted[c]):
+            cam = pts @ np.linalg.inv(T).T
+            p = cam[:, :3] @ sample.intrinsics[c].T
+            z = p[:, 2]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                q = p[:, :2] / z[:, None]
+            ok = (z > 0.5) & (z < max_depth) & (q[:, 0] >= 0) & (q[:, 0] < W) & (q[:, 1] >= 0) & (q[:, 1] < H)
+            uv.append((q, ok))
+        both = uv[0][1] & uv[1][1]
+        out.append(np.linalg.norm(uv[0][0][both] - uv[1][0][both], axis=1))
+    return np.concatenate(out) if out else np.zeros(0)
