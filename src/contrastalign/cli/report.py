@@ -1,0 +1,31 @@
+"""``contrastalign-report DIR [DIR ...] [--out OUT]``: the paper's tables and plots from sweeps.
+
+Reads every job's ``metrics.json`` and ``.hydra/overrides.yaml`` under the given multirun
+directories and writes ``report.md``, ``report.csv`` and PNG plots (mAP against spatial severity
+and temporal lag, RCE bars) into OUT (default: the first DIR).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from contrastalign.evaluation.report import write_report
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="contrastalign-report", description=__doc__.split("\n\n")[0])
+    p.add_argument("dirs", nargs="+", help="multirun (or run) directories")
+    p.add_argument("--out", default=None, help="output directory (default: the first DIR)")
+    args = p.parse_args(sys.argv[1:] if argv is None else argv)
+    try:
+        path = write_report(args.dirs, args.out)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"contrastalign-report: error: {e}", file=sys.stderr)
+        return 1
+    print(f"wrote {path} (and report.csv, plots) in {path.parent}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,314 @@
+"""The paper's tables and robustness plots from multirun directories.
+
+Every job directory holds ``metrics.json`` (evaluation/robustness.py) and ``.hydra/overrides.yaml``
+(Hydra). Jobs that differ only in their seed overrides (``seed``, ``data.seed``, ``eval.seed``)
+are one *configuration*; their numbers are reported as mean +- std.
+
+Tables (shaped like the ContrastAlign paper's):
+- Table 2: clean mAP, noisy mAP and RCE under spatial (``graphbev_code``) and temporal
+  (``camera_lag_s3``) misalignment, per configuration;
+- robustness curves: mAP per spatial severity (``dong2023_s1..5``) and temporal lag;
+- Table 5: clean mAP by lighting (day/night), ego distance (near/middle/far) and size;
+- Tables 6-8 (modules, tau, K): noisy (graphbev_code) mAP and NDS with latency where measured.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections import defaultdict
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["Run", "find_runs", "group_runs", "write_report"]
+
+SEED_KEYS = ("seed", "data.seed", "eval.seed")
+SPATIAL_KEY = "graphbev_code"
+TEMPORAL_KEY = "camera_lag_s3"
+
+
+@dataclass
+class Run:
+    path: Path
+    overrides: dict[str, str]
+    metrics: dict
+
+    @property
+    def config_key(self) -> tuple[tuple[str, str], ...]:
+        return tuple(
+            sorted(
+                (k, v) for k, v in self.overrides.items() if k not in SEED_KEYS and not k.startswith("hydra")
+            )
+        )
+
+    @property
+    def label(self) -> str:
+        key = self.config_key
+        return " ".join(f"{k}={v}" for k, v in key) if key else "(defaults)"
+
+
+def _parse_overrides(path: Path) -> dict[str, str]:
+    """``.hydra/overrides.yaml`` is a YAML list of ``key=value`` strings."""
+    import yaml
+
+    items = yaml.safe_load(path.read_text()) or []
+    out = {}
+    for item in items:
+        key, _, value = str(item).partition("=")
+        out[key.lstrip("+~")] = value
+    return out
+
+
+def find_runs(dirs: Iterable[str | Path]) -> list[Run]:
+    """Every job under ``dirs`` with a metrics.json (its overrides may be empty)."""
+    runs = []
+    for d in dirs:
+        d = Path(d)
+        if not d.exists():
+            raise FileNotFoundError(f"report: {d} does not exist")
+        for m in sorted(d.rglob("metrics.json")):
+            if m.parent.name == "eval":  # contrastalign-eval outputs sit beside their run
+                continue
+            ov = m.parent / ".hydra" / "overrides.yaml"
+            try:
+                metrics = json.loads(m.read_text())
+            except json.JSONDecodeError as e:
+                raise ValueError(f"report: {m} is not valid JSON ({e})") from e
+            runs.append(Run(m.parent, _parse_overrides(ov) if ov.exists() else {}, metrics))
+    if not runs:
+        raise FileNotFoundError(f"report: no metrics.json under {', '.join(map(str, dirs))}")
+    return runs
+
+
+def group_runs(runs: Sequence[Run]) -> dict[str, list[Run]]:
+    groups: dict[tuple, list[Run]] = defaultdict(list)
+    for r in runs:
+        groups[r.config_key].append(r)
+    return {g[0].label: g for g in groups.values()}
+
+
+# ----------------------------------------------------------------------------- values
+def _get(metrics: dict, path: Sequence[str]):
+    x = metrics
+    for p in path:
+        if not isinstance(x, dict) or p not in x:
+            return math.nan
+        x = x[p]
+    return float(x) if isinstance(x, (int, float)) else math.nan
+
+
+@dataclass
+class Stat:
+    values: list[float] = field(default_factory=list)
+
+    @property
+    def mean(self) -> float:
+        v = [x for x in self.values if not math.isnan(x)]
+        return float(np.mean(v)) if v else math.nan
+
+    @property
+    def std(self) -> float:
+        v = [x for x in self.values if not math.isnan(x)]
+        return float(np.std(v, ddof=1)) if len(v) > 1 else math.nan
+
+    def fmt(self, scale: float = 100.0, digits: int = 1) -> str:
+        if math.isnan(self.mean):
+            return "n/a"
+        s = f"{self.mean * scale:.{digits}f}"
+        if not math.isnan(self.std):
+            s += f" ± {self.std * scale:.{digits}f}"
+        return s
+
+
+def _stat(group: list[Run], path: Sequence[str]) -> Stat:
+    return Stat([_get(r.metrics, path) for r in group])
+
+
+# ----------------------------------------------------------------------------- tables
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def table2(groups: dict[str, list[Run]]) -> str:
+    header = [
+        "configuration",
+        "runs",
+        "mAP clean",
+        f"mAP spatial ({SPATIAL_KEY})",
+        f"mAP temporal ({TEMPORAL_KEY})",
+        "RCE spatial %",
+        "RCE temporal %",
+        "NDS clean",
+    ]
+    rows = []
+    for label, g in groups.items():
+        rows.append(
+            [
+                label,
+                str(len(g)),
+                _stat(g, ["clean", "mAP"]).fmt(),
+                _stat(g, ["spatial", SPATIAL_KEY, "mAP"]).fmt(),
+                _stat(g, ["temporal", TEMPORAL_KEY, "mAP"]).fmt(),
+                _stat(g, ["RCE", "spatial", SPATIAL_KEY]).fmt(),
+                _stat(g, ["RCE", "temporal", TEMPORAL_KEY]).fmt(),
+                _stat(g, ["clean", "NDS"]).fmt(),
+            ]
+        )
+    return _table(header, rows)
+
+
+def curves_table(groups: dict[str, list[Run]], kind: str, names: list[str], title: list[str]) -> str:
+    header = ["configuration", "clean", *title, "mean RCE %"]
+    rows = []
+    for label, g in groups.items():
+        rows.append(
+            [label, _stat(g, ["clean", "mAP"]).fmt()]
+            + [_stat(g, [kind, n, "mAP"]).fmt() for n in names]
+            + [_stat(g, ["RCE", kind, "mean"]).fmt()]
+        )
+    return _table(header, rows)
+
+
+def table5(groups: dict[str, list[Run]]) -> str:
+    cols = [
+        ("lighting", "day"),
+        ("lighting", "night"),
+        ("distance", "near"),
+        ("distance", "middle"),
+        ("distance", "far"),
+        ("size", "small"),
+        ("size", "moderate"),
+        ("size", "large"),
+    ]
+    header = ["configuration", "Day", "Night", "Near", "Middle", "Far", "Small", "Moderate", "Large"]
+    rows = [
+        [label] + [_stat(g, ["clean", "breakdown", a, b]).fmt() for a, b in cols]
+        for label, g in groups.items()
+    ]
+    return _table(header, rows)
+
+
+def ablation_table(groups: dict[str, list[Run]], setting: str = SPATIAL_KEY) -> str:
+    header = ["configuration", f"mAP ({setting})", f"NDS ({setting})", "mAP clean", "latency ms/sample"]
+    rows = []
+    for label, g in groups.items():
+        rows.append(
+            [
+                label,
+                _stat(g, ["spatial", setting, "mAP"]).fmt(),
+                _stat(g, ["spatial", setting, "NDS"]).fmt(),
+                _stat(g, ["clean", "mAP"]).fmt(),
+                _stat(g, ["run", "latency_ms"]).fmt(1.0, 0),
+            ]
+        )
+    return _table(header, rows)
+
+
+# ----------------------------------------------------------------------------- plots
+def _plots(groups: dict[str, list[Run]], out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    sev = [f"dong2023_s{s}" for s in range(1, 6)]
+    lags = [f"camera_lag_s{s}" for s in range(1, 6)]
+    for kind, names, xlabel, fname in (
+        ("spatial", sev, "spatial severity (dong2023)", "map_vs_spatial.png"),
+        ("temporal", lags, "camera lag (s)", "map_vs_temporal.png"),
+    ):
+        fig, ax = plt.subplots(figsize=(6, 4))
+        xs = [0] + list(range(1, 6)) if kind == "spatial" else [0.0] + [0.1 * s for s in range(1, 6)]
+        drawn = False
+        for label, g in groups.items():
+            ys = [_stat(g, ["clean", "mAP"]).mean] + [_stat(g, [kind, n, "mAP"]).mean for n in names]
+            if all(math.isnan(y) for y in ys[1:]):
+                continue
+            ax.plot(xs, [100 * y for y in ys], marker="o", label=label)
+            drawn = True
+        if drawn:
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel("mAP (%)")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
+            fig.tight_layout()
+            fig.savefig(out / fname, dpi=120)
+            paths.append(out / fname)
+        plt.close(fig)
+    labels = list(groups)
+    sp = [_stat(groups[lb], ["RCE", "spatial", SPATIAL_KEY]).mean for lb in labels]
+    tp = [_stat(groups[lb], ["RCE", "temporal", TEMPORAL_KEY]).mean for lb in labels]
+    if not all(math.isnan(v) for v in sp + tp):
+        fig, ax = plt.subplots(figsize=(max(6, 1.2 * len(labels)), 4))
+        x = np.arange(len(labels))
+        ax.bar(x - 0.2, [100 * v for v in sp], 0.4, label=f"spatial ({SPATIAL_KEY})")
+        ax.bar(x + 0.2, [100 * v for v in tp], 0.4, label=f"temporal ({TEMPORAL_KEY})")
+        ax.set_xticks(x, labels, rotation=20, ha="right", fontsize=7)
+        ax.set_ylabel("RCE (%)")
+        ax.legend()
+        ax.grid(axis="y", alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(out / "rce.png", dpi=120)
+        paths.append(out / "rce.png")
+        plt.close(fig)
+    return paths
+
+
+# ----------------------------------------------------------------------------- entry
+CSV_FIELDS = [
+    ("mAP_clean", ["clean", "mAP"]),
+    ("NDS_clean", ["clean", "NDS"]),
+    *[(f"mAP_dong2023_s{s}", ["spatial", f"dong2023_s{s}", "mAP"]) for s in range(1, 6)],
+    ("mAP_graphbev_code", ["spatial", "graphbev_code", "mAP"]),
+    *[(f"mAP_camera_lag_s{s}", ["temporal", f"camera_lag_s{s}", "mAP"]) for s in range(1, 6)],
+    ("mAP_lidar_lag_s3", ["temporal", "lidar_lag_s3", "mAP"]),
+    ("RCE_graphbev_code", ["RCE", "spatial", "graphbev_code"]),
+    ("RCE_spatial_mean", ["RCE", "spatial", "mean"]),
+    ("RCE_camera_lag_s3", ["RCE", "temporal", "camera_lag_s3"]),
+    ("RCE_temporal_mean", ["RCE", "temporal", "mean"]),
+    ("latency_ms", ["run", "latency_ms"]),
+    ("train_seconds", ["run", "train_seconds"]),
+]
+
+
+def write_report(dirs: Sequence[str | Path], out_dir: str | Path | None = None) -> Path:
+    """Write report.md, report.csv and the PNG plots; returns the report.md path."""
+    runs = find_runs(dirs)
+    out = Path(out_dir) if out_dir is not None else Path(dirs[0])
+    out.mkdir(parents=True, exist_ok=True)
+    groups = group_runs(runs)
+    with open(out / "report.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["run", "configuration", *[k for k, _ in CSV_FIELDS]])
+        for r in runs:
+            w.writerow([str(r.path), r.label, *[_get(r.metrics, p) for _, p in CSV_FIELDS]])
+    plots = _plots(groups, out)
+    sev = [f"dong2023_s{s}" for s in range(1, 6)]
+    lags = [f"camera_lag_s{s}" for s in range(1, 6)]
+    parts = [
+        "# Report",
+        f"{len(runs)} runs in {len(groups)} configurations, from: {', '.join(map(str, dirs))}. "
+        "Numbers are percent; mean ± std over runs that differ only in their seeds.",
+        "## Noisy misalignment (paper Table 2)",
+        table2(groups),
+        "## mAP by spatial severity (dong2023)",
+        curves_table(groups, "spatial", sev, [f"s{s}" for s in range(1, 6)]),
+        "## mAP by temporal lag (camera)",
+        curves_table(groups, "temporal", lags, [f"{0.1 * s:.1f} s" for s in range(1, 6)]),
+        "## Lighting, distance and size, clean (paper Table 5)",
+        table5(groups),
+        f"## Ablations under {SPATIAL_KEY} (paper Tables 6-8)",
+        ablation_table(groups),
+    ]
+    if plots:
+        parts.append("## Plots\n" + "\n".join(f"![{p.stem}]({p.name})" for p in plots))
+    path = out / "report.md"
+    path.write_text("\n\n".join(parts) + "\n")
+    return path

@@ -1,0 +1,76 @@
+"""contrastalign-report on a hand-made multirun directory: grouping by overrides, mean +- std
+over seeds, the tables, the CSV and the plots."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+
+from contrastalign.cli.report import main as report_main
+from contrastalign.evaluation.report import find_runs, group_runs
+
+
+def _metrics(clean, spatial, temporal):
+    def entry(m):
+        return {
+            "mAP": m,
+            "NDS": m / 2,
+            "breakdown": {
+                "lighting": {"day": m, "night": m / 3},
+                "distance": {"near": m, "middle": m, "far": m / 2},
+                "size": {"small": m / 4, "moderate": m, "large": m},
+            },
+        }
+
+    return {
+        "clean": entry(clean),
+        "spatial": {f"dong2023_s{s}": entry(clean - 0.01 * s) for s in range(1, 6)}
+        | {"graphbev_code": entry(spatial)},
+        "temporal": {f"camera_lag_s{s}": entry(clean - 0.02 * s) for s in range(1, 6)}
+        | {"camera_lag_s3": entry(temporal)},
+        "RCE": {
+            "spatial": {"graphbev_code": (clean - spatial) / clean, "mean": 0.05},
+            "temporal": {"camera_lag_s3": (clean - temporal) / clean, "mean": 0.1},
+        },
+        "run": {"latency_ms": 100.0},
+    }
+
+
+def _job(root, num, overrides, metrics):
+    d = root / str(num)
+    (d / ".hydra").mkdir(parents=True)
+    (d / ".hydra" / "overrides.yaml").write_text("".join(f"- {o}\n" for o in overrides))
+    (d / "metrics.json").write_text(json.dumps(metrics))
+
+
+def test_report_groups_seeds_and_writes_tables(tmp_path):
+    root = tmp_path / "multirun"
+    _job(root, 0, ["fusion=concat", "seed=0"], _metrics(0.50, 0.40, 0.30))
+    _job(root, 1, ["fusion=concat", "seed=1"], _metrics(0.60, 0.42, 0.36))
+    _job(root, 2, ["fusion=contrastalign", "seed=0"], _metrics(0.55, 0.53, 0.50))
+    runs = find_runs([root])
+    groups = group_runs(runs)
+    assert sorted(groups) == ["fusion=concat", "fusion=contrastalign"]
+    assert len(groups["fusion=concat"]) == 2
+    assert report_main([str(root)]) == 0
+    md = (root / "report.md").read_text()
+    # concat clean mAP: mean 55.0, sample std of (50, 60) = 7.07.
+    assert "| fusion=concat | 2 | 55.0 ± 7.1 | 41.0 ± 1.4 | 33.0 ± 4.2 |" in md
+    assert "| fusion=contrastalign | 1 | 55.0 | 53.0 | 50.0 |" in md
+    for title in ("Table 2", "Table 5", "Tables 6-8", "spatial severity", "temporal lag"):
+        assert title in md
+    rows = list(csv.DictReader(open(root / "report.csv")))
+    assert len(rows) == 3
+    assert float(rows[2]["mAP_graphbev_code"]) == pytest.approx(0.53)
+    for png in ("map_vs_spatial.png", "map_vs_temporal.png", "rce.png"):
+        assert (root / png).stat().st_size > 1000
+
+
+def test_report_errors_clearly(tmp_path, capsys):
+    assert report_main([str(tmp_path / "nope")]) == 1
+    assert "does not exist" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert report_main([str(tmp_path / "empty")]) == 1
+    assert "no metrics.json" in capsys.readouterr().err
