@@ -4,7 +4,7 @@ defaults:
   - config_schema
   - data: synthetic
   - backbone: tiny
-  - view_transform: lss
+  - view_transform: depth_lss
   - lidar: pillars
   - fusion: concat
   - head: transfusion

@@ -4,7 +4,6 @@
 # LiDAR range [-54, -54, -5, 54, 54, 3]. For GPUs; runs (slowly) on a CPU.
 defaults:
   - override /backbone: swin_t
-  - override /view_transform: depth_lss
 
 image:
   height: 256
