@@ -137,3 +137,37 @@ def test_parse_names_and_lags(spec, name, lag):
 def test_bad_specs_fail_clearly(spec):
     with pytest.raises(ValueError, match="noise setting"):
         parse_noise(spec)
+
+
+def test_random_training_misalignment_magnitudes_and_probability():
+    from contrastalign.data.misalign import RandomMisalign
+
+    class Src:
+        split = "train"
+        s = make_sample()
+
+        def __getitem__(self, i):
+            return self.s
+
+        def lagged(self, i, lag, modality):
+            assert modality == "camera" and 0 < lag <= 0.4
+            return self.s.replace(images=np.zeros_like(self.s.images))
+
+    rm = RandomMisalign(misalign_prob=0.5, rot_deg=3.0, trans_m=0.4, lag_prob=0.25, lag_max_s=0.4)
+    assert rm.active
+    changed = lagged = 0
+    for i in range(400):
+        out = rm(Src(), 0, np.random.default_rng(i))
+        d = out.cam2lidar - Src.s.cam2lidar
+        if np.abs(d).max() > 0:
+            changed += 1
+            ang = np.rad2deg(np.linalg.norm(_rotvec(out.cam2lidar[0, :3, :3] @ Src.s.cam2lidar[0, :3, :3].T)))
+            assert ang <= 3.0 + 1e-9
+            assert np.linalg.norm(d[0, :3, 3]) <= 0.4 + 1e-12
+            np.testing.assert_allclose(d[:, :3, 3], np.repeat(d[:1, :3, 3], 6, 0))  # shared by cameras
+        lagged += int(out.images.max() == 0)
+    assert 0.42 < changed / 400 < 0.58
+    assert 0.18 < lagged / 400 < 0.32
+    assert not RandomMisalign().active
+    with pytest.raises(ValueError, match="misalign_prob"):
+        RandomMisalign(misalign_prob=1.5)

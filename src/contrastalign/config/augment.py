@@ -29,3 +29,13 @@ class AugmentConfig:
     translation_std: float = 0.5
     flip_x: bool = True
     flip_y: bool = True
+    # Training-time misalignment: a robustness lever, off by default (the paper and the benchmark
+    # train on clean data). With probability ``misalign_prob`` a sample's cam2lidar gets a random
+    # rigid error of uniform magnitude in [0, misalign_rot_deg] degrees and [0, misalign_trans_m]
+    # metres (random directions, one draw shared by the 6 cameras); with probability ``lag_prob``
+    # its camera images come from up to ``lag_max_s`` seconds earlier. GT stays the keyframe's.
+    misalign_prob: float = 0.0
+    misalign_rot_deg: float = 0.0
+    misalign_trans_m: float = 0.0
+    lag_prob: float = 0.0
+    lag_max_s: float = 0.0

@@ -11,6 +11,7 @@ from collections.abc import Callable
 import numpy as np
 import torch.utils.data
 
+from contrastalign.data.misalign import RandomMisalign
 from contrastalign.data.sample import Sample
 from contrastalign.data.source import SampleSource
 from contrastalign.data.transforms import SampleTransform
@@ -30,6 +31,8 @@ class DetectionDataset(torch.utils.data.Dataset):
         seed: base seed for augmentation.
         corruption: optional ``(source, index) -> Sample`` applied before the transform; it
             replaces ``source[index]`` (misalignment: corrupt calibration or lag a modality).
+        train_corruption: optional random ``(source, index, rng) -> Sample`` (training-time
+            misalignment augmentation, ``misalign.RandomMisalign``), drawn per (seed, epoch, index).
     """
 
     def __init__(
@@ -38,8 +41,10 @@ class DetectionDataset(torch.utils.data.Dataset):
         transform: SampleTransform | None = None,
         seed: int = 0,
         corruption: Corruption | None = None,
+        train_corruption=None,
     ):
         self.source = source
+        self.train_corruption = train_corruption
         self.transform = transform
         self.seed = int(seed)
         self.corruption = corruption
@@ -55,9 +60,14 @@ class DetectionDataset(torch.utils.data.Dataset):
 
     def __getitem__(self, index: int) -> Sample:
         index = int(index)
-        sample = self.corruption(self.source, index) if self.corruption is not None else self.source[index]
+        rng = np.random.default_rng([self.seed, self.epoch, index, 0xA06])
+        if self.corruption is not None:
+            sample = self.corruption(self.source, index)
+        elif self.train_corruption is not None:
+            sample = self.train_corruption(self.source, index, rng)
+        else:
+            sample = self.source[index]
         if self.transform is not None:
-            rng = np.random.default_rng([self.seed, self.epoch, index, 0xA06])
             sample = self.transform(sample, rng)
         return sample
 
@@ -82,5 +92,14 @@ def build_dataset(
     """Dataset for ``split`` from the composed config (``cfg.data``, ``cfg.image``, ``cfg.seed``)."""
     train = (split == "train") if train is None else train
     source = build_source(cfg.data, split)
-    transform = SampleTransform((cfg.image.height, cfg.image.width), train=train, augment=cfg.data.augment)
-    return DetectionDataset(source, transform, seed=int(cfg.seed), corruption=corruption)
+    aug = cfg.data.augment
+    transform = SampleTransform((cfg.image.height, cfg.image.width), train=train, augment=aug)
+    train_corruption = None
+    if train and aug.enabled:
+        rm = RandomMisalign(
+            aug.misalign_prob, aug.misalign_rot_deg, aug.misalign_trans_m, aug.lag_prob, aug.lag_max_s
+        )
+        train_corruption = rm if rm.active else None
+    return DetectionDataset(
+        source, transform, seed=int(cfg.seed), corruption=corruption, train_corruption=train_corruption
+    )

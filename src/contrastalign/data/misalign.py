@@ -42,6 +42,7 @@ __all__ = [
     "spatial_noise_std",
     "perturb_cam2lidar",
     "Corrupt",
+    "RandomMisalign",
     "DONG2023_TRANS",
     "DONG2023_ROT",
     "TEMPORAL_SWEEPS",
@@ -262,6 +263,40 @@ def perturb_cam2lidar(cam2lidar: np.ndarray, setting: NoiseSetting, token: str) 
             out[c, :3, :3] = _rodrigues(rng.normal(size=3) * cr) @ out[c, :3, :3]
         out[c, :3, 3] += rng.normal(size=3) * ct
     return out
+
+
+class RandomMisalign:
+    """Training-time misalignment augmentation: ``(source, index, rng) -> Sample``.
+
+    With probability ``misalign_prob`` a random rigid cam2lidar error (rotation angle uniform in
+    [0, rot_deg], translation length uniform in [0, trans_m], random axis/direction, shared by all
+    cameras); independently, with probability ``lag_prob``, camera images from ``t - U(0, lag_max_s)``.
+    """
+
+    def __init__(self, misalign_prob=0.0, rot_deg=0.0, trans_m=0.0, lag_prob=0.0, lag_max_s=0.0):
+        for name, p in (("misalign_prob", misalign_prob), ("lag_prob", lag_prob)):
+            if not 0.0 <= p <= 1.0:
+                raise ValueError(f"data.augment.{name} must be in [0, 1], got {p}")
+        self.misalign_prob, self.rot_deg, self.trans_m = float(misalign_prob), float(rot_deg), float(trans_m)
+        self.lag_prob, self.lag_max_s = float(lag_prob), float(lag_max_s)
+
+    @property
+    def active(self) -> bool:
+        return (self.misalign_prob > 0 and (self.rot_deg > 0 or self.trans_m > 0)) or (
+            self.lag_prob > 0 and self.lag_max_s > 0
+        )
+
+    def __call__(self, source: SampleSource, index: int, rng: np.random.Generator) -> Sample:
+        lag = float(rng.uniform(0.0, self.lag_max_s)) if rng.uniform() < self.lag_prob else 0.0
+        sample = source.lagged(index, lag, "camera") if lag > 0 else source[index]
+        if rng.uniform() < self.misalign_prob:
+            R = _rodrigues(_unit(rng) * np.deg2rad(rng.uniform(0.0, self.rot_deg)))
+            t = _unit(rng) * rng.uniform(0.0, self.trans_m)
+            c2l = sample.cam2lidar.copy()
+            c2l[:, :3, :3] = R @ c2l[:, :3, :3]
+            c2l[:, :3, 3] += t
+            sample = sample.replace(cam2lidar=c2l)
+        return sample
 
 
 class Corrupt:
