@@ -31,7 +31,9 @@ def test_sample_recording_reads_back(tmp_path):
     ents = entity_components(path)
     assert "Points3D:positions" in ents["/world/lidar"]
     for cam in CAMERAS:
-        assert "Image:buffer" in ents[f"/world/cams/{cam}"] or "EncodedImage:blob" in ents[f"/world/cams/{cam}"]
+        assert (
+            "Image:buffer" in ents[f"/world/cams/{cam}"] or "EncodedImage:blob" in ents[f"/world/cams/{cam}"]
+        )
         assert "Pinhole:image_from_camera" in ents[f"/world/cams/{cam}"]
     assert "Boxes3D:half_sizes" in ents["/world/gt"]
     assert "Scalars:scalars" in ents["/train/loss"]

@@ -7,14 +7,19 @@
 
 ``checkpoint``, ``out`` (default: ``<run dir>/eval/metrics.json``) and ``split`` (default val) are
 this tool's arguments; every other argument is a Hydra override, applied on top of the overrides
-the checkpoint was trained with. Overrides that would change the model are refused. A single
-``noise=...`` group override evaluates clean plus that setting; otherwise ``eval.noise`` is used.
+the checkpoint was trained with. Overrides that would change the model are refused. Where the
+training overrides compose another model today (a default changed since training), the model
+sections stored in the checkpoint are used, with a warning. A single ``noise=...`` group
+override evaluates clean plus that setting; otherwise ``eval.noise`` is used.
 """
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
+
+from omegaconf import OmegaConf
 
 from contrastalign.config.compose import ConfigError, compose_config
 
@@ -40,21 +45,34 @@ def evaluate_checkpoint(
     from contrastalign.data.misalign import noise_from_config, parse_noise
     from contrastalign.engine import distributed as du
     from contrastalign.engine.checkpoint import CheckpointError, load_checkpoint, load_model_state
-    from contrastalign.engine.run import model_config_diff
+    from contrastalign.engine.run import adopt_sections, model_config_diff
     from contrastalign.evaluation.robustness import run_robustness, write_metrics
     from contrastalign.evaluation.table import format_metrics_table
     from contrastalign.models.detector import build_detector
 
     state = load_checkpoint(checkpoint)
+    saved = state.get("config", "")
     base = [o for o in state.get("overrides", []) if not o.startswith(("noise", "eval.", "trainer.resume"))]
+    trained_cfg = compose_config(base)
     cfg = compose_config(base + overrides)
-    diff = model_config_diff(state.get("config", ""), cfg)
+    diff = model_config_diff(OmegaConf.to_yaml(trained_cfg, resolve=True), cfg)
     if diff:
         raise CheckpointError(
             f"overrides change the model that {checkpoint} was trained as: {', '.join(diff)}; "
             "evaluate with the training config (data and noise overrides are fine)"
         )
+    drift = model_config_diff(saved, cfg)
+    if drift:
+        # The training overrides compose to another model today (a default changed since, e.g.
+        # view_transform): the checkpoint's own resolved config says what it was trained as.
+        print(
+            f"contrastalign-eval: warning: with today's defaults the training overrides of {checkpoint} "
+            f"compose a different model ({', '.join(drift)}); using the checkpoint's stored values",
+            file=sys.stderr,
+        )
+        cfg = adopt_sections(cfg, saved)
     info = du.init_distributed(str(cfg.device))
+    finished = False
     try:
         torch.manual_seed(int(cfg.seed))
         model = build_detector(cfg)
@@ -64,7 +82,10 @@ def evaluate_checkpoint(
             settings = [parse_noise("clean", seed=int(cfg.eval.seed)), noise_from_config(cfg.noise)]
         else:
             settings = [parse_noise(s, seed=int(cfg.eval.seed)) for s in cfg.eval.noise]
-        metrics = run_robustness(lambda b: model(b), cfg, settings, info.device, split=split)
+        # Redrawn bars only clutter a log file: show them on a terminal only.
+        metrics = run_robustness(
+            lambda b: model(b), cfg, settings, info.device, split=split, progress=sys.stderr.isatty()
+        )
         if info.is_main:
             out_path = (
                 Path(out) if out else Path(checkpoint).resolve().parent.parent / "eval" / "metrics.json"
@@ -77,9 +98,11 @@ def evaluate_checkpoint(
             write_metrics(metrics, out_path)
             print(format_metrics_table(metrics))
             print(f"\nmetrics: {out_path}")
+        finished = True
         return metrics
     finally:
-        du.destroy()
+        # After a failure, do not wait for ranks that may be blocked in a collective.
+        du.destroy(barrier=finished)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -95,8 +118,11 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         evaluate_checkpoint(own["checkpoint"], overrides, own["out"], own["split"])
-    except (ConfigError, CheckpointError, FileNotFoundError, ValueError) as e:
-        print(f"contrastalign-eval: error: {e}", file=sys.stderr)
+    except (ConfigError, CheckpointError, OSError, ValueError) as e:
+        prog = "contrastalign-eval"
+        if os.environ.get("WORLD_SIZE", "1") != "1":
+            prog += f" (rank {os.environ.get('RANK', '?')})"
+        print(f"{prog}: error: {e}", file=sys.stderr)
         return 1
     return 0
 

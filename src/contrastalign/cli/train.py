@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import sys
+import tempfile
 import time
 from datetime import datetime
 from pathlib import Path
@@ -44,13 +45,21 @@ if not OmegaConf.has_resolver("ca_run_id"):
     OmegaConf.register_new_resolver("ca_output_subdir", _output_subdir)
 
 
-def train(cfg: DictConfig) -> dict:
-    """The training job; returns the final metrics (rank 0) or {}."""
+def train(
+    cfg: DictConfig, out_dir: str | Path | None = None, task_overrides: list[str] | None = None
+) -> dict:
+    """The training job; returns the final metrics (rank 0) or {}.
+
+    ``out_dir`` (the run directory) and ``task_overrides`` (the command-line overrides, stored
+    in checkpoints for ``contrastalign-eval``) default to Hydra's; pass them to call this
+    outside a Hydra app (tests).
+    """
     import torch
 
     from contrastalign.data.dataset import build_dataset
     from contrastalign.data.misalign import parse_noise
     from contrastalign.engine import distributed as du
+    from contrastalign.engine.checkpoint import load_checkpoint
     from contrastalign.engine.hooks import CheckpointHook, EvalHook, LoggingHook, ProgressHook
     from contrastalign.engine.optim import build_optimizer, build_scheduler
     from contrastalign.engine.run import (
@@ -58,10 +67,10 @@ def train(cfg: DictConfig) -> dict:
         check_knobs,
         check_output_dir,
         loader_kwargs,
-        model_config_diff,
+        resume_config_diff,
         seed_everything,
     )
-    from contrastalign.engine.trainer import ResumableSampler, Trainer
+    from contrastalign.engine.trainer import ResumableSampler, Trainer, check_resumable
     from contrastalign.evaluation.robustness import (
         evaluate_setting,
         predict_split,
@@ -73,18 +82,41 @@ def train(cfg: DictConfig) -> dict:
     from contrastalign.viz.logger import MultiLogger
 
     t_start = time.perf_counter()
-    hc = HydraConfig.get()
-    out = Path(hc.runtime.output_dir)
-    check_knobs(cfg, list(hc.overrides.task))
+    if out_dir is None or task_overrides is None:
+        hc = HydraConfig.get()
+        out_dir = hc.runtime.output_dir if out_dir is None else out_dir
+        task_overrides = list(hc.overrides.task) if task_overrides is None else task_overrides
+    out = Path(out_dir)
+    task_overrides = list(task_overrides)
+    check_knobs(cfg, task_overrides)
     settings = [parse_noise(s, seed=int(cfg.eval.seed)) for s in cfg.eval.noise]
     if cfg.trainer.threads > 0:
         torch.set_num_threads(int(cfg.trainer.threads))
+    # Redrawn bars only clutter a log file or a cluster job's output (ProgressHook then prints
+    # plain lines; the evaluation stays quiet).
+    progress = bool(cfg.trainer.progress) and sys.stderr.isatty()
     info = du.init_distributed(str(cfg.device))
+    logger = None
+    finished = False
     try:
         seed_everything(int(cfg.seed), info.rank, bool(cfg.trainer.deterministic))
         if info.is_main:
             check_output_dir(out)
         config_yaml = OmegaConf.to_yaml(cfg, resolve=True)
+        ckpt_dir = out / "checkpoints"
+        resume = cfg.trainer.resume
+        if resume == "auto":
+            resume = str(ckpt_dir / "last.pt") if (ckpt_dir / "last.pt").exists() else None
+        resume_state = None
+
+        def compat_check(saved_yaml: str) -> list[str]:
+            return resume_config_diff(saved_yaml, cfg)
+
+        if resume:
+            # Read and check the checkpoint before building anything: a bad or incompatible one
+            # fails in seconds and leaves the run directory untouched.
+            resume_state = load_checkpoint(resume, map_location=info.device)
+            check_resumable(resume, resume_state, compat_check)
 
         train_set = build_dataset(cfg, "train")
         model = build_detector(cfg).to(info.device)
@@ -98,20 +130,6 @@ def train(cfg: DictConfig) -> dict:
             float(cfg.trainer.final_div_factor),
         )
         sampler = ResumableSampler(train_set, info.world_size, info.rank, shuffle=True, seed=int(cfg.seed))
-
-        logger = None
-        if info.is_main:
-            loggers = []
-            if cfg.logger.tensorboard:
-                from contrastalign.viz.tensorboard import TensorBoardLogger
-
-                loggers.append(TensorBoardLogger(out / "tb"))
-            if cfg.logger.rerun:
-                from contrastalign.viz.rerun import RerunLogger
-
-                loggers.append(RerunLogger(out / "recording.rrd", max_frames=10**9))
-            logger = MultiLogger(loggers)
-
         val_set = build_dataset(cfg, "val", train=False) if cfg.trainer.eval_every > 0 else None
 
         def periodic_eval() -> dict:
@@ -126,18 +144,19 @@ def train(cfg: DictConfig) -> dict:
                 progress=False,
                 desc="val",
             )
-            from contrastalign.evaluation.robustness import _gather
-
-            res = _gather(local)
+            merged: dict = {}
+            for part in du.all_gather_objects(local):
+                merged.update(part)  # the sampler's padded duplicates carry identical values
             if not info.is_main:
                 return {}
-            m = evaluate_setting(res, with_breakdown=False)
+            m = evaluate_setting(merged, with_breakdown=False)
             return {"mAP": m["mAP"], "NDS": m["NDS"]}
 
-        ckpt_dir = out / "checkpoints"
-        hooks = [CheckpointHook(ckpt_dir, int(cfg.trainer.checkpoint_every))]
+        hooks = []
+        # EvalHook before CheckpointHook: a checkpoint at an evaluation step holds its best mAP.
         if val_set is not None:
             hooks.append(EvalHook(int(cfg.trainer.eval_every), periodic_eval, ckpt_dir / "best.pt"))
+        hooks.append(CheckpointHook(ckpt_dir, int(cfg.trainer.checkpoint_every)))
         hooks.append(LoggingHook(int(cfg.trainer.log_every)))
         hooks.append(ProgressHook(disable=not (cfg.trainer.progress and info.is_main)))
         trainer = Trainer(
@@ -151,21 +170,32 @@ def train(cfg: DictConfig) -> dict:
             grad_clip=float(cfg.trainer.grad_clip),
             autocast_dtype=autocast_dtype(str(cfg.trainer.autocast)),
             dist=info,
-            logger=logger,
             hooks=hooks,
             config_yaml=config_yaml,
-            overrides=[o for o in hc.overrides.task if not o.startswith("trainer.resume")],
-            compat_check=lambda saved: model_config_diff(saved, cfg),
+            overrides=[o for o in task_overrides if not o.startswith("trainer.resume")],
+            compat_check=compat_check,
         )
-        resume = cfg.trainer.resume
-        if resume == "auto":
-            resume = str(ckpt_dir / "last.pt") if (ckpt_dir / "last.pt").exists() else None
-        if resume:
-            trainer.resume(resume)
+        if resume_state is not None:
+            trainer.resume(resume, state=resume_state)
+
+        if info.is_main:
+            loggers = []
+            if cfg.logger.tensorboard:
+                from contrastalign.viz.tensorboard import TensorBoardLogger
+
+                loggers.append(TensorBoardLogger(out / "tb"))
+            if cfg.logger.rerun:
+                from contrastalign.viz.rerun import RerunLogger
+
+                loggers.append(RerunLogger(out / "recording.rrd", max_frames=10**9))
+            logger = MultiLogger(loggers)
+        trainer.logger = logger
+
         t_train = time.perf_counter()
         trainer.train()
         train_s = time.perf_counter() - t_train
 
+        du.broadcast_module_state(model)
         model.eval()
         metrics = run_robustness(
             lambda b: model(b),
@@ -174,7 +204,7 @@ def train(cfg: DictConfig) -> dict:
             info.device,
             logger=logger,
             frames=int(cfg.logger.rerun_frames) if cfg.logger.rerun else 0,
-            progress=bool(cfg.trainer.progress),
+            progress=progress,
         )
         if info.is_main:
             metrics["run"] = {
@@ -187,28 +217,7 @@ def train(cfg: DictConfig) -> dict:
             }
             write_metrics(metrics, out / "metrics.json")
             if logger is not None:
-                hp = {
-                    k: OmegaConf.select(cfg, k)
-                    for k in (
-                        "fusion._target_",
-                        "tau",
-                        "k",
-                        "temperature",
-                        "seed",
-                        "trainer.lr",
-                        "trainer.max_steps",
-                    )
-                }
-                hp = {
-                    k.replace("._target_", ""): (str(v).rsplit(".", 1)[-1] if k.endswith("_target_") else v)
-                    for k, v in hp.items()
-                }
-                final = {"mAP": metrics["clean"]["mAP"], "NDS": metrics["clean"]["NDS"]}
-                for kind in ("spatial", "temporal"):
-                    if "mean" in metrics["RCE"][kind]:
-                        final[f"RCE_{kind}"] = metrics["RCE"][kind]["mean"]
-                logger.log_hparams(hp, final)
-                logger.close()
+                logger.log_hparams(_hparams(cfg), _final_metrics(metrics))
             print("\n" + format_metrics_table(metrics))
             print(f"\nrun directory : {out}")
             print(f"metrics       : {out / 'metrics.json'}")
@@ -218,9 +227,33 @@ def train(cfg: DictConfig) -> dict:
                 print(f"tensorboard   : {out / 'tb'}   (view: tensorboard --logdir {out / 'tb'})")
             print(f"wall time     : {time.perf_counter() - t_start:.0f} s (training {train_s:.0f} s)")
         del trainer
+        finished = True
         return metrics
     finally:
-        du.destroy()
+        if logger is not None:
+            # Also after a failure: what was logged up to it stays readable.
+            logger.close()
+        du.destroy(barrier=finished)
+
+
+HPARAM_KEYS = ("fusion._target_", "tau", "k", "temperature", "seed", "trainer.lr", "trainer.max_steps")
+
+
+def _hparams(cfg: DictConfig) -> dict:
+    """The run's hyper-parameters for TensorBoard's HParams table (the fusion by class name)."""
+    hp = {k: OmegaConf.select(cfg, k) for k in HPARAM_KEYS}
+    return {
+        k.replace("._target_", ""): (str(v).rsplit(".", 1)[-1] if k.endswith("_target_") else v)
+        for k, v in hp.items()
+    }
+
+
+def _final_metrics(metrics: dict) -> dict:
+    final = {"mAP": metrics["clean"]["mAP"], "NDS": metrics["clean"]["NDS"]}
+    for kind in ("spatial", "temporal"):
+        if "mean" in metrics["RCE"][kind]:
+            final[f"RCE_{kind}"] = metrics["RCE"][kind]["mean"]
+    return final
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="config")
@@ -230,13 +263,55 @@ def _hydra_main(cfg: DictConfig) -> float | None:
     try:
         metrics = train(cfg)
     except (FloatingPointError, CheckpointError, FileNotFoundError, OSError, ValueError) as e:
-        print(f"contrastalign-train: error: {e}", file=sys.stderr)
+        print(f"{_prog()}: error: {e}", file=sys.stderr)
         sys.exit(1)
     # The return value is what Hydra sweepers optimise: the clean mAP.
     return float(metrics["clean"]["mAP"]) if metrics and "clean" in metrics else None
 
 
+def _prog() -> str:
+    if os.environ.get("WORLD_SIZE", "1") != "1":
+        return f"contrastalign-train (rank {os.environ.get('RANK', '?')})"
+    return "contrastalign-train"
+
+
+# Hydra options after which no job runs, or the run directory is not used.
+_NO_RUN_DIR = {"-m", "--multirun", "-h", "--help", "--hydra-help", "-c", "--cfg", "-i", "--info", "-sc"}
+
+
+def check_run_dir_override(argv: list[str]) -> str | None:
+    """The error for an explicit ``hydra.run.dir=PATH`` that cannot be created, else None.
+
+    Hydra would fail on it too, but only with a bare traceback of its ``mkdir``. Nothing is
+    created: writability is probed with a temporary directory in the nearest existing ancestor.
+    """
+    if _NO_RUN_DIR & set(argv) or any(a.startswith("--shell-completion") for a in argv):
+        return None
+    dirs = [a.split("=", 1)[1] for a in argv if a.startswith("hydra.run.dir=")]
+    if not dirs or "${" in dirs[-1]:
+        return None
+    path = Path(dirs[-1]).expanduser().absolute()
+    if path.is_dir():
+        return None
+    what = "choose another with hydra.run.dir=..."
+    ancestor = path
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        return f"output directory {path} cannot be created: {ancestor} is a file, not a directory; {what}"
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".contrastalign-probe-", dir=ancestor))
+    except OSError as e:
+        return f"output directory {path} cannot be created in {ancestor} ({e.strerror or e}); {what}"
+    return None
+
+
 def main() -> None:
+    if os.environ.get("RANK", "0") == "0":
+        err = check_run_dir_override(sys.argv[1:])
+        if err:
+            print(f"{_prog()}: error: {err}", file=sys.stderr)
+            sys.exit(1)
     _hydra_main()
 
 

@@ -1,11 +1,13 @@
 """Atomic, safe checkpoints.
 
 A checkpoint is a ``torch.save``d dict of plain tensors and Python containers only:
-``model``, ``optimizer``, ``scheduler``, ``step``, ``epoch``, ``rng`` (torch/NumPy/Python states,
-as tensors and lists), ``hooks`` (hook states), ``config`` (the resolved config as a YAML string),
-``format_version``. It is written to a temporary file in the same directory, fsynced, then
+``model``, ``optimizer``, ``scheduler``, ``step``, ``epoch``, ``world_size``, ``rng`` (rank 0's
+torch/NumPy/Python/CUDA states, as tensors and lists) and ``rng_per_rank`` (every rank's),
+``hooks`` (hook states by hook class name), ``config`` (the resolved config as a YAML string),
+``overrides`` (the run's command-line overrides), ``format_version``. It is written to a temporary file in the same directory, fsynced, then
 renamed over the target (and the directory fsynced), so a crash at any point leaves either the
-old or the new file, never a partial one.
+old or the new file, never a partial one. Checkpoints are made world-readable (0644), like any
+other run output; ``mkstemp`` alone would leave them 0600.
 
 Loading always uses ``torch.load(weights_only=True)``: a file carrying arbitrary pickled objects
 is refused rather than executed.
@@ -35,6 +37,8 @@ __all__ = [
 ]
 
 FORMAT_VERSION = 1
+# mkstemp creates 0600; checkpoints are shared run outputs (eval on another account, copying).
+CHECKPOINT_MODE = 0o644
 
 
 class CheckpointError(RuntimeError):
@@ -67,6 +71,7 @@ def save_checkpoint(state: dict[str, Any], path: str | Path, _before_rename=None
         with os.fdopen(fd, "wb") as f:
             torch.save(state, f)
             f.flush()
+            os.fchmod(f.fileno(), CHECKPOINT_MODE)
             os.fsync(f.fileno())
         if _before_rename is not None:
             _before_rename(Path(tmp))
@@ -85,6 +90,16 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} does not exist")
+    truncated = "use the previous checkpoint (e.g. best.pt) or retrain"
+    # torch.save writes a zip archive whose directory is at the end: a cut-off file is no
+    # longer a zip, and torch.load would then try the legacy pickle format and report an
+    # unpickling error, which reads like an unsafe file rather than a truncated one.
+    if not zipfile.is_zipfile(path):
+        size = path.stat().st_size
+        raise CheckpointError(
+            f"checkpoint {path} is truncated or corrupt ({size} bytes, not a complete torch.save archive); "
+            + truncated
+        )
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as e:
@@ -94,8 +109,7 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
         ) from e
     except (RuntimeError, EOFError, zipfile.BadZipFile, OSError) as e:
         raise CheckpointError(
-            f"checkpoint {path} is truncated or corrupt ({type(e).__name__}: {e}); "
-            "use the previous checkpoint (e.g. best.pt) or retrain"
+            f"checkpoint {path} is truncated or corrupt ({type(e).__name__}: {e}); " + truncated
         ) from e
     if not isinstance(state, dict) or "model" not in state:
         raise CheckpointError(f"checkpoint {path} is not a contrastalign checkpoint (no 'model' entry)")
@@ -115,7 +129,15 @@ def load_model_state(model: torch.nn.Module, state_dict: dict[str, torch.Tensor]
     if missing or unexpected or shapes:
 
         def show(items):
-            return ", ".join(items[:12]) + (f", ... ({len(items)} in all)" if len(items) > 12 else "")
+            if len(items) <= 12:
+                return ", ".join(items)
+            # A whole branch differs (e.g. lidar_only vs concat): name the modules, then examples.
+            groups: dict[str, int] = {}
+            for k in items:
+                top = k.split(".", 1)[0].split(":", 1)[0]
+                groups[top] = groups.get(top, 0) + 1
+            modules = ", ".join(f"{g}.* ({n})" for g, n in groups.items())
+            return f"{modules}; e.g. {', '.join(items[:6])}, ... ({len(items)} in all)"
 
         lines = [f"checkpoint {source} does not fit this model (another model variant or config?):"]
         if missing:
@@ -146,12 +168,14 @@ def rng_state() -> dict[str, Any]:
 
 
 def set_rng_state(state: dict[str, Any]) -> None:
-    torch.set_rng_state(state["torch"])
+    """Restore what ``rng_state`` returned. The tensors may have been loaded onto a GPU
+    (``map_location``); RNG states are CPU byte tensors, so they are moved back first."""
+    torch.set_rng_state(state["torch"].cpu())
     n = state["numpy"]
     np.random.set_state(
-        ("MT19937", n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"])
+        ("MT19937", n["keys"].cpu().numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"])
     )
     p = state["python"]
     random.setstate((p["version"], tuple(p["state"]), p["gauss"]))
     if state.get("cuda") and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
+        torch.cuda.set_rng_state_all([s.cpu() for s in state["cuda"]])

@@ -4,8 +4,9 @@ Launch (nanoGPT-style: torchrun sets RANK / LOCAL_RANK / WORLD_SIZE)::
 
     torchrun --standalone --nproc_per_node=8 -m contrastalign.cli.train data=nuscenes data.root=/data/nuscenes
 
-gloo is used on CPU, nccl on GPU. A failing rank raises; torchrun then tears the others down
-(``destroy`` uses bounded timeouts so no rank waits forever).
+gloo is used on CPU, nccl on GPU. A failing rank raises and exits without joining any further
+collective (``destroy(barrier=False)``); torchrun's agent then stops the other ranks, so the job
+ends with a non-zero status instead of hanging until the process-group timeout.
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ __all__ = [
     "is_main",
     "barrier",
     "all_gather_objects",
+    "broadcast_object",
+    "broadcast_module_state",
     "world_size",
     "rank",
 ]
@@ -99,10 +102,37 @@ def all_gather_objects(obj):
     return out
 
 
-def destroy() -> None:
-    """Barrier, then destroy the process group (call after freeing DDP objects)."""
+def broadcast_object(obj, src: int = 0):
+    """``obj`` as held by rank ``src`` (every rank must call this); ``obj`` when not distributed."""
+    if not (dist.is_available() and dist.is_initialized()):
+        return obj
+    box = [obj]
+    dist.broadcast_object_list(box, src=src)
+    return box[0]
+
+
+@torch.no_grad()
+def broadcast_module_state(module: torch.nn.Module, src: int = 0) -> None:
+    """Copy rank ``src``'s parameters and buffers into every rank's ``module``, in place.
+
+    DDP keeps parameters equal, but each rank updates its own BatchNorm running statistics in
+    its last forward; without this, ranks would evaluate their shards with different models
+    (and differently from the checkpoint, which holds rank 0's)."""
+    if not (dist.is_available() and dist.is_initialized()):
+        return
+    for t in list(module.parameters()) + list(module.buffers()):
+        dist.broadcast(t.data, src=src)
+
+
+def destroy(barrier: bool = True) -> None:
+    """Destroy the process group (call after freeing DDP objects).
+
+    ``barrier=True`` (a clean finish) first waits for every rank. After a failure pass
+    ``barrier=False``: the other ranks may be blocked in a collective this rank will never
+    join, so waiting for them would hang until the process-group timeout."""
     if dist.is_available() and dist.is_initialized():
         try:
-            dist.barrier()
+            if barrier:
+                dist.barrier()
         finally:
             dist.destroy_process_group()

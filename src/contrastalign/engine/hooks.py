@@ -8,12 +8,16 @@ resume goes through ``state_dict`` / ``load_state_dict`` into the checkpoint.
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
+
+from contrastalign.engine.checkpoint import rng_state, set_rng_state
+from contrastalign.engine.distributed import broadcast_module_state, broadcast_object
 
 if TYPE_CHECKING:
     from contrastalign.engine.trainer import Trainer
@@ -60,7 +64,17 @@ class CheckpointHook(Hook):
 
 class EvalHook(Hook):
     """Runs ``eval_fn() -> {"mAP": ..., ...}`` every ``every`` steps (and not at the end: the
-    final evaluation is the CLI's job), logs the metrics and keeps ``best.pt`` by mAP."""
+    final evaluation is the CLI's job), logs the metrics and keeps ``best.pt`` by mAP.
+
+    Register it before ``CheckpointHook``, so that a checkpoint written at an evaluation step
+    already holds that evaluation's ``best``. The evaluation does not touch the training RNG
+    streams (they are saved and restored around it), so switching it on or off does not change
+    the training trajectory, and a resume is exact whatever the evaluation consumed.
+
+    In a distributed run ``eval_fn`` is called on every rank (it may gather); only rank 0's
+    metrics count, and they are broadcast so that every rank takes the same ``best.pt`` decision
+    (saving a checkpoint is collective).
+    """
 
     def __init__(self, every: int, eval_fn: Callable[[], dict[str, float]], best_path: str | Path | None):
         self.every = int(every)
@@ -73,8 +87,15 @@ class EvalHook(Hook):
         t = self.trainer
         if self.every <= 0 or t.step % self.every != 0:
             return
-        metrics = self.eval_fn()
-        t.model.train()
+        saved_rng = rng_state()
+        # Ranks evaluate their shards with rank 0's model: DDP syncs parameters, but each rank
+        # updated its own BatchNorm statistics in its last forward.
+        broadcast_module_state(t.model)
+        try:
+            metrics = broadcast_object(self.eval_fn())
+        finally:
+            set_rng_state(saved_rng)
+            t.model.train()
         self.history.append((t.step, metrics))
         if t.logger is not None:
             t.logger.log_scalars(
@@ -94,17 +115,20 @@ class EvalHook(Hook):
 
 
 class LoggingHook(Hook):
-    """Every ``every`` steps: each loss term, the total, lr, samples/s and the share of step time
-    spent outside forward/backward/step (data wait + hooks)."""
+    """Every ``every`` steps: each loss term, the total, lr, samples/s and the share of the loop's
+    wall time spent outside forward/backward/step (data wait + hooks), both over the steps since
+    the previous log."""
 
     def __init__(self, every: int):
         self.every = max(1, int(every))
         self._t0 = time.perf_counter()
         self._samples = 0
+        self._timer0 = (0.0, 0.0)
 
     def before_train(self) -> None:
         self._t0 = time.perf_counter()
         self._samples = 0
+        self._timer0 = (self.trainer.timer.compute, self.trainer.timer.total)
 
     def after_step(self) -> None:
         t = self.trainer
@@ -115,20 +139,42 @@ class LoggingHook(Hook):
         scalars = {f"train/{k}": v for k, v in t.last_losses.items()}
         scalars["train/lr"] = t.optimizer.param_groups[0]["lr"]
         scalars["train/samples_per_s"] = self._samples / max(now - self._t0, 1e-9)
-        scalars["train/overhead_fraction"] = t.timer.overhead_fraction()
+        # Over the steps since the last log (the cumulative share hides a slow phase).
+        d_compute = t.timer.compute - self._timer0[0]
+        d_total = t.timer.total - self._timer0[1]
+        scalars["train/overhead_fraction"] = 1.0 - d_compute / d_total if d_total > 0 else 0.0
         t.logger.log_scalars(scalars, t.step)
         self._t0, self._samples = now, 0
+        self._timer0 = (t.timer.compute, t.timer.total)
 
 
 class ProgressHook(Hook):
-    """A tqdm bar showing the losses and samples/s."""
+    """A tqdm bar showing the losses and samples/s.
 
-    def __init__(self, disable: bool = False):
+    When the stream is not a terminal (a log file, a cluster job), a redrawn bar only clutters
+    the log with carriage returns; then one plain line is printed every ``max_steps / lines``
+    steps instead.
+    """
+
+    def __init__(self, disable: bool = False, stream=None, lines: int = 20):
         self.disable = disable
+        self.stream = stream
+        self.lines = max(1, int(lines))
         self.bar = None
+        self._plain_every = 0
+        self._t0 = 0.0
+        self._step0 = 0
+
+    def _is_tty(self) -> bool:
+        stream = self.stream if self.stream is not None else sys.stderr
+        return bool(getattr(stream, "isatty", lambda: False)())
 
     def before_train(self) -> None:
         t = self.trainer
+        if not self.disable and not self._is_tty():
+            self._plain_every = max(1, t.max_steps // self.lines)
+            self._t0, self._step0 = time.perf_counter(), t.step
+            return
         self.bar = tqdm(
             total=t.max_steps,
             initial=t.step,
@@ -140,6 +186,12 @@ class ProgressHook(Hook):
 
     def after_step(self) -> None:
         t = self.trainer
+        if self._plain_every:
+            if t.step % self._plain_every == 0 or t.step == t.max_steps:
+                self._print_line()
+            return
+        if self.bar is None:
+            return
         self.bar.update(1)
         if t.step % 5 == 0 or t.step == t.max_steps:
             post = {"loss": f"{t.last_losses.get('loss', float('nan')):.3f}"}
@@ -148,6 +200,20 @@ class ProgressHook(Hook):
                 post["samples/s"] = f"{rate * t.last_batch_size * t.dist.world_size:.2f}"
             self.bar.set_postfix(post)
 
+    def _print_line(self) -> None:
+        t = self.trainer
+        elapsed = max(time.perf_counter() - self._t0, 1e-9)
+        rate = (t.step - self._step0) * t.last_batch_size * t.dist.world_size / elapsed
+        lr = t.optimizer.param_groups[0]["lr"]
+        stream = self.stream if self.stream is not None else sys.stderr
+        print(
+            f"train step {t.step}/{t.max_steps} ({100 * t.step / t.max_steps:.0f}%)  "
+            f"loss {t.last_losses.get('loss', float('nan')):.4f}  lr {lr:.3g}  {rate:.2f} samples/s",
+            file=stream,
+            flush=True,
+        )
+
     def after_train(self) -> None:
         if self.bar is not None:
             self.bar.close()
+            self.bar = None

@@ -22,15 +22,34 @@ __all__ = [
     "seed_everything",
     "check_output_dir",
     "model_config_diff",
+    "resume_config_diff",
+    "adopt_sections",
     "MODEL_SECTIONS",
+    "RESUME_KEYS",
     "autocast_dtype",
     "loader_kwargs",
 ]
 
 # Top-level knobs that only some fusions read (DESIGN.md: a knob the fusion ignores must warn).
 KNOBS = ("tau", "k", "temperature")
-# Config sections that shape the model's parameters (a checkpoint must match them).
-MODEL_SECTIONS = ("backbone", "view_transform", "lidar", "fusion", "head", "grid", "image", *KNOBS)
+# Config sections that shape the model (a checkpoint must match them). The knobs are not listed
+# on their own: a part that reads one interpolates it, so its value shows up in that part's
+# section, and a knob the fusion ignores (``k`` for concat) does not change the model.
+MODEL_SECTIONS = ("backbone", "view_transform", "lidar", "fusion", "head", "grid", "image")
+# Keys that fix the optimisation trajectory. A resume restores the optimiser and the scheduler
+# from the checkpoint, so a changed lr or schedule would be silently ignored, a changed
+# max_steps would break the one-cycle schedule part-way, and a changed batch size or seed would
+# change the data order: resuming with any of them changed is refused.
+RESUME_KEYS = (
+    "seed",
+    "trainer.max_steps",
+    "trainer.batch_size",
+    "trainer.lr",
+    "trainer.weight_decay",
+    "trainer.pct_start",
+    "trainer.div_factor",
+    "trainer.final_div_factor",
+)
 
 
 def fusion_knobs(cfg: DictConfig) -> tuple[str, ...]:
@@ -104,20 +123,43 @@ def _flatten(d, prefix=""):
     return out
 
 
+def _section(container: dict, dotted: str) -> dict:
+    node = container
+    for part in dotted.split("."):
+        node = node.get(part) if isinstance(node, dict) else None
+    return _flatten(node, f"{dotted}.") if isinstance(node, dict) else {dotted: node}
+
+
 def model_config_diff(saved_yaml: str, cfg: DictConfig, sections=MODEL_SECTIONS) -> list[str]:
-    """Dotted keys in ``sections`` whose values differ between a checkpoint's config and ``cfg``."""
+    """``"key (checkpoint value -> this value)"`` for each dotted key under ``sections`` (top-level
+    or dotted names) whose value differs between a checkpoint's resolved config and ``cfg``."""
     if not saved_yaml:
         return []
     saved = OmegaConf.to_container(OmegaConf.create(saved_yaml), resolve=False)
     now = OmegaConf.to_container(cfg, resolve=True)
     diff = []
     for sec in sections:
-        a = _flatten(saved.get(sec), f"{sec}.") if isinstance(saved.get(sec), dict) else {sec: saved.get(sec)}
-        b = _flatten(now.get(sec), f"{sec}.") if isinstance(now.get(sec), dict) else {sec: now.get(sec)}
+        a, b = _section(saved, sec), _section(now, sec)
         for key in sorted(set(a) | set(b)):
             if a.get(key) != b.get(key):
                 diff.append(f"{key} ({a.get(key)!r} -> {b.get(key)!r})")
     return diff
+
+
+def adopt_sections(cfg: DictConfig, saved_yaml: str, sections=MODEL_SECTIONS) -> DictConfig:
+    """``cfg`` with its top-level ``sections`` replaced by a checkpoint's stored ones (a plain,
+    unstructured config: the stored values were validated when the checkpoint was trained)."""
+    saved = OmegaConf.to_container(OmegaConf.create(saved_yaml), resolve=False)
+    merged = OmegaConf.to_container(cfg, resolve=False)
+    for sec in sections:
+        if sec in saved:
+            merged[sec] = saved[sec]
+    return OmegaConf.create(merged)
+
+
+def resume_config_diff(saved_yaml: str, cfg: DictConfig) -> list[str]:
+    """What ``model_config_diff`` reports, plus the ``RESUME_KEYS`` that differ."""
+    return model_config_diff(saved_yaml, cfg, MODEL_SECTIONS + RESUME_KEYS)
 
 
 def autocast_dtype(name: str) -> torch.dtype | None:

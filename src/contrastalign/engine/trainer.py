@@ -5,16 +5,28 @@ finite, zero_grad, backward, clip, step. Everything else (checkpoints, evaluatio
 progress) is a hook. Steps, not epochs, are the unit; the epoch is derived from the step, and
 the sampler skips what an interrupted epoch already consumed, so a resumed run continues
 exactly where it stopped.
+
+What makes a resume exact (tests/engine/test_resume.py checks it against an uninterrupted run):
+- the sample order is a function of (seed, epoch) (``DistributedSampler``) and the first
+  ``step % steps_per_epoch`` batches of the interrupted epoch are skipped;
+- augmentation is a function of (seed, epoch, index) (``data/dataset.py``);
+- the DataLoader's worker seeds come from a generator seeded by (seed, epoch, rank), not from
+  the global RNG;
+- each rank's torch/NumPy/Python RNG state (dropout, noise) is saved and restored per rank;
+- model, optimiser and scheduler states are restored, and hooks' states by hook name.
 """
 
 from __future__ import annotations
 
+import random
 import time
+import warnings
 from collections.abc import Iterable
 from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 import torch.utils.data
 from torch.nn.parallel import DistributedDataParallel
@@ -27,10 +39,22 @@ from contrastalign.engine.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from contrastalign.engine.distributed import DistInfo
+from contrastalign.engine.distributed import DistInfo, all_gather_objects
 from contrastalign.engine.hooks import Hook
 
-__all__ = ["Trainer", "ResumableSampler", "StepTimer"]
+__all__ = ["Trainer", "ResumableSampler", "StepTimer", "check_resumable"]
+
+
+def check_resumable(path: str | Path, state: dict[str, Any], compat_check) -> None:
+    """Raise ``CheckpointError`` listing the keys ``compat_check(checkpoint_config_yaml)`` reports."""
+    if compat_check is None:
+        return
+    mismatched = compat_check(state.get("config", ""))
+    if mismatched:
+        raise CheckpointError(
+            f"cannot resume from {path}: its config differs from this run's in keys that shape the model "
+            f"or the run: {', '.join(mismatched)}; resume with the original config or start a new run"
+        )
 
 
 class ResumableSampler(torch.utils.data.DistributedSampler):
@@ -57,7 +81,8 @@ class ResumableSampler(torch.utils.data.DistributedSampler):
 
 
 class StepTimer:
-    """Splits wall time into data wait, compute (forward/backward/step) and the rest (hooks)."""
+    """Cumulative wall time of the loop (``total``), of which data wait (``data``) and compute
+    (forward/backward/step, ``compute``); the rest is hooks and loader start-up."""
 
     def __init__(self):
         self.data = 0.0
@@ -170,20 +195,25 @@ class Trainer:
         for h in self.hooks:
             h.before_train()
         try:
+            # ``total`` is advanced before the after_step hooks, so a hook reading the timer sees
+            # consistent numbers; the hooks' own time lands in the next step's ``total``.
+            t_last = time.perf_counter()
             while self.step < self.max_steps:
                 self.epoch = self.step // self.steps_per_epoch
                 start = self.step % self.steps_per_epoch
-                t_fetch = time.perf_counter()
+                t_wait = time.perf_counter()
                 for batch in self._loader(start):
-                    self.timer.data += time.perf_counter() - t_fetch
+                    self.timer.data += time.perf_counter() - t_wait
                     for h in self.hooks:
                         h.before_step()
                     self.run_step(batch)
                     self.step += 1
+                    now = time.perf_counter()
+                    self.timer.total += now - t_last
+                    t_last = now
                     for h in self.hooks:
                         h.after_step()
-                    self.timer.total += time.perf_counter() - t_fetch
-                    t_fetch = time.perf_counter()
+                    t_wait = time.perf_counter()
                     if self.step >= self.max_steps:
                         break
         except BaseException:
@@ -224,7 +254,20 @@ class Trainer:
         self.timer.compute += time.perf_counter() - t0
 
     # ------------------------------------------------------------------ checkpoints
+    def _hook_keys(self) -> list[str]:
+        # Hook states are keyed by class name (numbered when repeated), so a resume with a
+        # different set of hooks (e.g. evaluation switched on) gives each hook its own state.
+        keys, seen = [], {}
+        for h in self.hooks:
+            name = type(h).__name__
+            seen[name] = seen.get(name, 0) + 1
+            keys.append(name if seen[name] == 1 else f"{name}#{seen[name]}")
+        return keys
+
     def state_dict(self) -> dict[str, Any]:
+        """The full training state. Collective in a distributed run: every rank must call it
+        (each rank's RNG state is gathered, so a resume restores per-rank dropout streams)."""
+        rngs = all_gather_objects(rng_state())
         return {
             "format_version": 1,
             "model": self.model.state_dict(),
@@ -232,25 +275,25 @@ class Trainer:
             "scheduler": self.scheduler.state_dict(),
             "step": self.step,
             "epoch": self.epoch,
-            "rng": rng_state(),
-            "hooks": [h.state_dict() for h in self.hooks],
+            "world_size": self.dist.world_size,
+            "rng": rngs[0],
+            "rng_per_rank": rngs,
+            "hooks": {k: h.state_dict() for k, h in zip(self._hook_keys(), self.hooks)},
             "config": self.config_yaml,
             "overrides": self.overrides,
         }
 
     def save_checkpoint(self, path: str | Path, _before_rename=None) -> None:
+        """Collective (see ``state_dict``); only rank 0 writes."""
+        state = self.state_dict()
         if self.dist.is_main:
-            save_checkpoint(self.state_dict(), path, _before_rename=_before_rename)
+            save_checkpoint(state, path, _before_rename=_before_rename)
 
-    def resume(self, path: str | Path) -> None:
-        state = load_checkpoint(path, map_location=self.dist.device)
-        if self.compat_check is not None:
-            mismatched = self.compat_check(state.get("config", ""))
-            if mismatched:
-                raise CheckpointError(
-                    f"cannot resume from {path}: its config differs from this run's in keys that shape the model "
-                    f"or the run: {', '.join(mismatched)}; resume with the original config or start a new run"
-                )
+    def resume(self, path: str | Path, state: dict[str, Any] | None = None) -> None:
+        """Continue from the checkpoint at ``path`` (``state``: its already loaded contents)."""
+        if state is None:
+            state = load_checkpoint(path, map_location=self.dist.device)
+        check_resumable(path, state, self.compat_check)
         load_model_state(self.model, state["model"], str(path))
         try:
             self.optimizer.load_state_dict(state["optimizer"])
@@ -259,7 +302,27 @@ class Trainer:
             raise CheckpointError(f"optimizer/scheduler state in {path} does not fit this run: {e}") from e
         self.step = int(state["step"])
         self.epoch = int(state["epoch"])
-        hook_states = state.get("hooks", [])
-        for h, hs in zip(self.hooks, hook_states):
-            h.load_state_dict(hs)
-        set_rng_state(state["rng"])
+        hook_states = state.get("hooks", {})
+        for key, h in zip(self._hook_keys(), self.hooks):
+            if key in hook_states:
+                h.load_state_dict(hook_states[key])
+        self._restore_rng(state, str(path))
+
+    def _restore_rng(self, state: dict[str, Any], path: str) -> None:
+        per_rank = state.get("rng_per_rank") or [state["rng"]]
+        if len(per_rank) == self.dist.world_size:
+            set_rng_state(per_rank[self.dist.rank])
+            return
+        warnings.warn(
+            f"{path} was written by a {len(per_rank)}-rank run and this run has {self.dist.world_size} "
+            "rank(s): data shards and per-rank random streams differ, so the resumed run continues "
+            "but does not repeat the original one exactly",
+            UserWarning,
+            stacklevel=3,
+        )
+        set_rng_state(per_rank[0])
+        # Distinct, reproducible streams per rank, drawn from rank 0's restored stream.
+        s = int(torch.randint(0, 2**62, (1,)).item()) + 1_000_003 * self.dist.rank
+        random.seed(s)
+        np.random.seed(s % (2**32))
+        torch.manual_seed(s)

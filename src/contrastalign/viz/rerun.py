@@ -10,7 +10,9 @@ Entity layout (fixed; tests and the default blueprint rely on it):
 - ``world/pred``                predicted boxes (class colours, "class score" labels)
 - ``world/instances/...``       ContrastAlign instance matches (see ``log_instances``)
 - ``bev/<name>``                BEV maps as images (camera, lidar, fused, heatmap)
-- ``train/<loss>``, ``eval/<metric>``  scalars
+- ``train/<loss>``, ``eval/<metric>``  scalars (``train/``: every logged step; ``eval/``: the
+                                final metrics, at the last training step); periodic validation
+                                metrics go to ``val/<metric>``
 
 Timelines: ``step`` (training) and ``frame`` (evaluation frames).
 """
@@ -270,8 +272,10 @@ class RerunLogger:
     def __init__(self, path: str | Path, max_frames: int = 4):
         self.recorder = RerunRecorder(path)
         self.max_frames = int(max_frames)
+        self.last_step = 0
 
     def log_scalars(self, scalars: dict[str, float], step: int) -> None:
+        self.last_step = max(self.last_step, int(step))
         self.recorder.set_step(step)
         for k, v in scalars.items():
             self.recorder.log_scalar(k, v)
@@ -303,7 +307,12 @@ class RerunLogger:
             r.log_instances(data["instances"])
 
     def log_hparams(self, hparams, metrics) -> None:
-        return None
+        """The final metrics as ``eval/<metric>`` scalars at the last step (hparams are
+        TensorBoard's business; non-finite values, e.g. an RCE of a 0-mAP model, are skipped)."""
+        self.recorder.set_step(self.last_step)
+        for k, v in metrics.items():
+            if v is not None and np.isfinite(v):
+                self.recorder.log_scalar(f"eval/{k}", v)
 
     def close(self) -> None:
         self.recorder.close()

@@ -1,0 +1,18 @@
+"""Fixtures for the CLI tests (helpers in tests/engine/ca_run_helpers.py)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "engine"))
+
+from ca_run_helpers import trained_run  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory):
+    """(run_dir, CompletedProcess) of one finished tiny training run with both loggers."""
+    return trained_run(tmp_path_factory.getbasetemp() / "ca_trained")

@@ -1,0 +1,121 @@
+"""``contrastalign-eval`` on a trained checkpoint: a table and metrics.json equal to the training
+run's own final evaluation; a ``noise=`` group override evaluates clean plus that setting;
+model-changing overrides, truncated checkpoints and a missing argument are refused clearly."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+from ca_run_helpers import TRAINED_STEPS, assert_informative, describe, run_cli
+
+# The training run's final evaluation (ca_run_helpers.TRAINED_ARGS): eval.* overrides are not
+# carried over from the checkpoint, so they are given again.
+EVAL = ["eval.max_samples=4", "eval.batch_size=2", "eval.num_workers=0", "trainer.threads=1"]
+
+
+def _same_numbers(a, b, path="") -> list[str]:
+    """Paths where two metrics trees differ (numbers exactly, NaN equal to NaN)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        if set(a) != set(b):
+            return [f"{path}: keys {sorted(set(a) ^ set(b))}"]
+        return [d for k in a for d in _same_numbers(a[k], b[k], f"{path}/{k}")]
+    if isinstance(a, list) and isinstance(b, list):
+        if len(a) != len(b):
+            return [f"{path}: lengths {len(a)} vs {len(b)}"]
+        return [d for i, (x, y) in enumerate(zip(a, b)) for d in _same_numbers(x, y, f"{path}[{i}]")]
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)):
+        same = (math.isnan(a) and math.isnan(b)) if (math.isnan(a) or math.isnan(b)) else a == b
+        return [] if same else [f"{path}: {a} vs {b}"]
+    return [] if a == b else [f"{path}: {a!r} vs {b!r}"]
+
+
+def test_eval_reproduces_the_training_runs_metrics(tmp_path, tiny_run):
+    run = tiny_run[0]
+    out = tmp_path / "m.json"
+    args = [f"checkpoint={run / 'checkpoints' / 'last.pt'}", *EVAL, "eval.noise=[clean,spatial:dong2023:3]"]
+    r = run_cli("contrastalign-eval", [*args, f"out={out}"])
+    assert r.returncode == 0, describe(r)
+    assert "setting" in r.stdout and "clean" in r.stdout and "spatial/dong2023_s3" in r.stdout
+    assert f"metrics: {out}" in r.stdout
+    got = json.loads(out.read_text())
+    trained = json.loads((run / "metrics.json").read_text())
+    assert_informative(trained)
+    assert got["run"]["step"] == TRAINED_STEPS
+    for key in ("clean", "spatial", "temporal", "RCE"):
+        assert _same_numbers(got[key], trained[key], key) == []
+
+
+def test_noise_group_override_evaluates_clean_plus_that_setting(tmp_path, tiny_run):
+    ckpt = tiny_run[0] / "checkpoints" / "last.pt"
+    r = run_cli(
+        "contrastalign-eval", [f"checkpoint={ckpt}", *EVAL, "noise=spatial", "noise.preset=graphbev_code"]
+    )
+    assert r.returncode == 0, describe(r)
+    default_out = tiny_run[0] / "eval" / "metrics.json"  # next to the run's checkpoints/
+    m = json.loads(default_out.read_text())
+    assert m["clean"]["num_samples"] == 4
+    assert len(m["spatial"]) == 1 and m["temporal"] == {}
+    (name,) = m["spatial"]
+    assert "graphbev" in name and f"spatial/{name}" in r.stdout
+    assert m["spatial"][name]["num_samples"] == 4
+
+
+def test_model_changing_override_is_refused_with_diff(tmp_path, tiny_run):
+    ckpt = tiny_run[0] / "checkpoints" / "last.pt"
+    out = tmp_path / "m.json"
+    r = run_cli("contrastalign-eval", [f"checkpoint={ckpt}", *EVAL, "fusion.out_channels=128", f"out={out}"])
+    assert r.returncode == 1, describe(r)
+    assert "fusion.out_channels (64 -> 128)" in r.stderr and str(ckpt) in r.stderr
+    assert r.stderr.count("->") == 1, "only the changed key is listed"
+    assert not out.exists()
+
+
+def test_truncated_checkpoint_is_refused(tmp_path, tiny_run):
+    data = (tiny_run[0] / "checkpoints" / "best.pt").read_bytes()
+    bad = tmp_path / "best.pt"
+    bad.write_bytes(data[: len(data) - 100])
+    r = run_cli("contrastalign-eval", [f"checkpoint={bad}", *EVAL], timeout=120)
+    assert r.returncode == 1, describe(r)
+    assert f"contrastalign-eval: error: checkpoint {bad} is truncated or corrupt" in r.stderr
+    assert "Traceback" not in r.stderr
+    assert not (tmp_path.parent / "eval" / "metrics.json").exists()  # the default out= for tmp_path/best.pt
+
+
+@pytest.mark.parametrize(
+    "args, code, text",
+    [
+        ([], 2, "checkpoint=PATH is required"),
+        (["checkpoint=/nonexistent/last.pt"], 1, "checkpoint /nonexistent/last.pt does not exist"),
+    ],
+)
+def test_argument_errors(args, code, text):
+    r = run_cli("contrastalign-eval", args, timeout=120)
+    assert r.returncode == code and text in r.stderr, describe(r)
+
+
+def test_config_error_names_the_key(tiny_run):
+    ckpt = tiny_run[0] / "checkpoints" / "last.pt"
+    r = run_cli("contrastalign-eval", [f"checkpoint={ckpt}", "eval.typo=1"], timeout=120)
+    assert r.returncode == 1 and "eval.typo" in r.stderr, describe(r)
+
+
+def test_checkpoint_config_wins_over_changed_defaults(tmp_path, tiny_run):
+    """A checkpoint whose training overrides compose another model today (simulated by dropping
+    the size overrides, as if the defaults had changed) is evaluated as it was trained."""
+    from contrastalign.engine.checkpoint import load_checkpoint, save_checkpoint
+
+    run = tiny_run[0]
+    state = load_checkpoint(run / "checkpoints" / "last.pt")
+    state["overrides"] = [o for o in state["overrides"] if not o.startswith(("grid.", "image."))]
+    ckpt = save_checkpoint(state, tmp_path / "ckpt" / "last.pt")
+    out = tmp_path / "m.json"
+    args = [f"checkpoint={ckpt}", *EVAL, "eval.noise=[clean,spatial:dong2023:3]", f"out={out}"]
+    r = run_cli("contrastalign-eval", args)
+    assert r.returncode == 0, describe(r)
+    assert (
+        "compose a different model" in r.stderr and "grid.xbound" in r.stderr and "image.height" in r.stderr
+    )
+    got, trained = json.loads(out.read_text()), json.loads((run / "metrics.json").read_text())
+    assert _same_numbers(got["clean"], trained["clean"], "clean") == []

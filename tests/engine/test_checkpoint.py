@@ -1,0 +1,167 @@
+"""Checkpoints: atomic writes, 0644 files, truncated and unsafe files refused with clear errors,
+RNG states round-trip, and a checkpoint of another model variant refused with the key diff."""
+
+from __future__ import annotations
+
+import os
+import random
+import stat
+
+import numpy as np
+import pytest
+import torch
+from ca_run_helpers import TINY
+
+from contrastalign.config.compose import compose_config
+from contrastalign.engine.checkpoint import (
+    CheckpointError,
+    load_checkpoint,
+    load_model_state,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
+from contrastalign.models.detector import build_detector
+
+
+def _state(value: float) -> dict:
+    return {
+        "format_version": 1,
+        "model": {"w": torch.full((3, 4), value), "b": torch.arange(4.0)},
+        "step": int(value),
+        "rng": rng_state(),
+        "hooks": {"EvalHook": {"best": 0.5, "history": [[2, {"mAP": 0.5}]]}},
+        "config": "seed: 0\n",
+    }
+
+
+def test_round_trip_and_permissions(tmp_path):
+    path = save_checkpoint(_state(1.0), tmp_path / "ck" / "last.pt")
+    got = load_checkpoint(path)
+    assert got["step"] == 1
+    torch.testing.assert_close(got["model"]["w"], torch.full((3, 4), 1.0))
+    assert got["hooks"]["EvalHook"]["history"] == [[2, {"mAP": 0.5}]]
+    # mkstemp creates 0600; a checkpoint is a shared run output like metrics.json.
+    assert stat.S_IMODE(os.stat(path).st_mode) == 0o644
+
+
+@pytest.mark.parametrize("keep", [0, 1, 64, 0.5, -1])
+def test_truncated_checkpoint_is_refused(tmp_path, keep):
+    path = save_checkpoint(_state(2.0), tmp_path / "last.pt")
+    data = path.read_bytes()
+    n = int(len(data) * keep) if isinstance(keep, float) else (len(data) + keep if keep < 0 else keep)
+    path.write_bytes(data[:n])
+    with pytest.raises(CheckpointError) as e:
+        load_checkpoint(path)
+    msg = str(e.value)
+    assert str(path) in msg
+    assert "truncated or corrupt" in msg and "previous checkpoint" in msg
+
+
+def test_missing_and_foreign_files(tmp_path):
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_checkpoint(tmp_path / "absent.pt")
+    foreign = tmp_path / "weights.pt"
+    torch.save({"state_dict": {"w": torch.zeros(2)}}, foreign)
+    with pytest.raises(CheckpointError, match="no 'model' entry"):
+        load_checkpoint(foreign)
+
+
+class _Payload:
+    """Unpickling this would create a marker file: proof that the loader executed it."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def test_pickled_object_is_refused_not_executed(tmp_path):
+    marker = tmp_path / "executed"
+    path = tmp_path / "evil.pt"
+    torch.save({"model": {}, "evil": _Payload(marker)}, path)
+    with pytest.raises(CheckpointError) as e:
+        load_checkpoint(path)
+    msg = str(e.value)
+    assert str(path) in msg and "weights_only=True" in msg and "will not be unpickled" in msg
+    assert not marker.exists()
+
+
+@pytest.mark.parametrize("exc", [OSError("disk gone"), KeyboardInterrupt()])
+def test_crash_before_rename_keeps_previous_checkpoint(tmp_path, exc):
+    path = save_checkpoint(_state(1.0), tmp_path / "last.pt")
+    before = path.read_bytes()
+    seen = []
+
+    def crash(tmp):
+        seen.append(tmp)
+        assert tmp.exists() and tmp.parent == path.parent  # the new state is fully written here
+        raise exc
+
+    with pytest.raises(type(exc)):
+        save_checkpoint(_state(9.0), path, _before_rename=crash)
+    assert seen and not seen[0].exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["last.pt"], "a temp file was left behind"
+    assert path.read_bytes() == before
+    assert load_checkpoint(path)["step"] == 1
+
+
+def test_rng_states_round_trip_through_a_checkpoint(tmp_path):
+    torch.manual_seed(3)
+    np.random.seed(4)
+    random.seed(5)
+    np.random.standard_normal()  # leave a cached Gaussian in NumPy's state
+    path = save_checkpoint({"model": {}, "rng": rng_state()}, tmp_path / "r.pt")
+    expected = (torch.rand(5), np.random.standard_normal(5), [random.random() for _ in range(5)])
+    torch.rand(7), np.random.rand(7), random.random()  # move every stream on
+    set_rng_state(load_checkpoint(path)["rng"])
+    got = (torch.rand(5), np.random.standard_normal(5), [random.random() for _ in range(5)])
+    torch.testing.assert_close(got[0], expected[0], rtol=0, atol=0)
+    np.testing.assert_array_equal(got[1], expected[1])
+    assert got[2] == expected[2]
+
+
+@pytest.fixture(scope="module")
+def concat_model():
+    torch.manual_seed(0)
+    return build_detector(compose_config([*TINY, "fusion=concat"]))
+
+
+def test_other_variant_is_refused_with_key_diff(concat_model):
+    lidar_only = build_detector(compose_config([*TINY, "fusion=lidar_only"]))
+    sd = concat_model.state_dict()
+    unexpected = sorted(set(sd) - set(lidar_only.state_dict()))
+    assert unexpected, "concat has a camera branch that lidar_only lacks"
+    with pytest.raises(CheckpointError) as e:
+        load_model_state(lidar_only, sd, "concat.pt")
+    msg = str(e.value)
+    assert "concat.pt" in msg and "does not fit this model" in msg
+    assert f"({len(unexpected)} in all)" in msg
+    line = next(x for x in msg.splitlines() if "unexpected keys" in x)
+    # Every module of the missing camera branch is named, with its number of keys.
+    for top in sorted({k.split(".")[0] for k in unexpected}):
+        n = sum(k.split(".")[0] == top for k in unexpected)
+        assert f"{top}.* ({n})" in line, line
+    assert unexpected[0] in line
+
+
+def test_changed_width_is_refused_with_shapes(concat_model):
+    narrow = build_detector(compose_config([*TINY, "fusion=concat", "fusion.out_channels=48"]))
+    with pytest.raises(CheckpointError) as e:
+        load_model_state(narrow, concat_model.state_dict(), "wide.pt")
+    msg = str(e.value)
+    assert "shape mismatches" in msg and "missing keys" not in msg and "unexpected keys" not in msg
+    wide, thin = concat_model.state_dict(), narrow.state_dict()
+    differing = sorted(k for k in wide if wide[k].shape != thin[k].shape)
+    assert differing
+    for k in differing[:3]:
+        assert f"{k}: checkpoint {tuple(wide[k].shape)} vs model {tuple(thin[k].shape)}" in msg, msg
+
+
+def test_matching_state_loads(concat_model):
+    torch.manual_seed(1)
+    other = build_detector(compose_config([*TINY, "fusion=concat"]))
+    load_model_state(other, concat_model.state_dict(), "same.pt")
+    for k, v in concat_model.state_dict().items():
+        assert torch.equal(other.state_dict()[k], v)
