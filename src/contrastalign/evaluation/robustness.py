@@ -122,6 +122,7 @@ def predict_split(
         if ws > 1
         else None
     )
+    # A private generator: evaluating must not consume the global RNG (exact resume).
     loader = torch.utils.data.DataLoader(
         subset,
         batch_size=batch_size,
@@ -129,10 +130,11 @@ def predict_split(
         shuffle=False,
         num_workers=num_workers,
         collate_fn=collate,
+        generator=torch.Generator().manual_seed(0),
     )
     out: dict[str, dict] = {}
     seen = 0
-    for batch in tqdm(loader, desc=desc, unit="batch", disable=not progress or rk != 0, leave=False):
+    for batch in tqdm(loader, desc=desc, unit="batch", disable=not progress or rk != 0, leave=False, position=1):
         dets, aux = predictor(batch.to(device))
         for i, det in enumerate(dets):
             meta = batch.meta[i]
