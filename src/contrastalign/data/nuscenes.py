@@ -6,6 +6,7 @@ Every keyframe becomes a ``Sample`` in the LiDAR (LIDAR_TOP) frame of that keyfr
 - ``points`` (N, 5) float32 ``(x, y, z, intensity, ring)`` from the ``.pcd.bin``; with
   ``num_sweeps > 0`` the previous LiDAR sweeps are moved into the keyframe's LiDAR frame
   through each sweep's own ego pose (BEVFusion / mmdet3d ``LoadPointsFromMultiSweeps``).
+  Rows with NaN or inf values are dropped, with a ``NonFinitePointsWarning`` that counts them.
 - ``images`` (6, 900, 1600, 3) uint8 RGB at native size, ``classes.CAMERAS`` order.
 - ``cam2lidar[c] = inv(lidar2ego) @ inv(ego2global_lidar) @ ego2global_cam[c] @ cam2ego[c]``:
   each camera is taken at its own timestamp, with its own ego pose.
@@ -44,6 +45,7 @@ __all__ = [
     "NuScenesFormatError",
     "NuScenesMissingError",
     "MissingImageWarning",
+    "NonFinitePointsWarning",
     "TABLES",
     "load_points",
     "official_split_scenes",
@@ -120,6 +122,10 @@ class MissingImageWarning(UserWarning):
     """An unreadable camera image was zero-filled (``zero_fill_missing_images=True``)."""
 
 
+class NonFinitePointsWarning(UserWarning):
+    """LiDAR points with NaN or inf values were dropped; the message names the file and the count."""
+
+
 @dataclass(frozen=True)
 class NuScenesAnnotation:
     """One ``sample_annotation`` of a keyframe, every category included.
@@ -160,8 +166,15 @@ def official_split_scenes() -> dict[str, list[str]]:
     return {k: list(v) for k, v in data["splits"].items()}
 
 
-def load_points(path: str | os.PathLike) -> np.ndarray:
-    """Read a nuScenes ``.pcd.bin``: (N, 5) float32 ``(x, y, z, intensity, ring)``, sensor frame."""
+def load_points(path: str | os.PathLike, non_finite: str = "raise") -> np.ndarray:
+    """Read a nuScenes ``.pcd.bin``: (N, 5) float32 ``(x, y, z, intensity, ring)``, sensor frame.
+
+    ``non_finite``: what to do with rows holding NaN or inf: ``"raise"`` (``NuScenesFormatError``)
+    or ``"drop"`` them with a ``NonFinitePointsWarning`` that names the file and counts them
+    (what ``NuScenesSource`` does: a few bad returns should not stop a run).
+    """
+    if non_finite not in ("raise", "drop"):
+        raise ValueError(f"non_finite must be 'raise' or 'drop', got {non_finite!r}")
     path = Path(path)
     if not path.is_file():
         raise NuScenesMissingError(
@@ -176,9 +189,17 @@ def load_points(path: str | os.PathLike) -> np.ndarray:
             "nuScenes .pcd.bin; download it again"
         )
     points = np.fromfile(path, dtype=np.float32).reshape(-1, POINT_DIM)
-    if not np.all(np.isfinite(points)):
-        bad = int((~np.isfinite(points)).any(1).sum())
-        raise NuScenesFormatError(f"LiDAR file {path} has {bad} non-finite points; download it again")
+    finite = np.isfinite(points).all(1)
+    if not finite.all():
+        bad = int((~finite).sum())
+        if non_finite == "raise":
+            raise NuScenesFormatError(f"LiDAR file {path} has {bad} non-finite points; download it again")
+        warnings.warn(
+            f"LiDAR file {path}: dropped {bad} of {len(points)} points with NaN or inf values",
+            NonFinitePointsWarning,
+            stacklevel=2,
+        )
+        points = points[finite]
     return points
 
 
@@ -565,13 +586,13 @@ class NuScenesSource:
     def _lidar_points(self, sd: dict, lidar2ego: np.ndarray, ego2global: np.ndarray) -> np.ndarray:
         """(N, 5) points of a LiDAR sample_data plus its ``num_sweeps`` previous sweeps, all in
         that sample_data's sensor frame."""
-        points = [load_points(self.root / sd["filename"])]
+        points = [load_points(self.root / sd["filename"], non_finite="drop")]
         if self.num_sweeps:
             global2lidar = np.linalg.inv(ego2global @ lidar2ego)
             cur, found = sd, 0
             while found < self.num_sweeps and cur["prev"]:
                 cur = self._t.get("sample_data", cur["prev"], f"sample_data {cur['token']!r} (prev)")
-                sw = load_points(self.root / cur["filename"])
+                sw = load_points(self.root / cur["filename"], non_finite="drop")
                 r = self.sweep_remove_close_m
                 sw = sw[~((np.abs(sw[:, 0]) < r) & (np.abs(sw[:, 1]) < r))]
                 s2e, e2g = self._sd_transforms(cur)

@@ -178,6 +178,12 @@ class TransFusionHead(nn.Module):
         self.grid = BEVGrid.from_bounds(xbound, ybound)
         self.coder = BoxCoder(self.grid)
         self.num_classes = K = int(num_classes)
+        if int(num_proposals) < 1:
+            # Zero queries would reach the decoder's 1x1 convs as an empty sequence and fail
+            # with a kernel-size error in the first forward.
+            raise ValueError(
+                f"head.num_proposals must be >= 1 (TransFusion: 200 queries), got {num_proposals}"
+            )
         self.num_proposals = int(num_proposals)
         self.decoder = build_bev_decoder(in_channels, decoder)
         check_decoder_fits(self.decoder, self.grid, "TransFusionHead")
