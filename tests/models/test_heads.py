@@ -253,10 +253,16 @@ def test_wrong_bev_size_is_named():
 def test_head_configs_instantiate(name):
     from hydra.utils import instantiate
 
-    base = compose_config()
-    group = f"head={name}" if base.get("head") is not None else f"+head={name}"
+    # preset=nuscenes keeps the head YAMLs' own (BEVFusion) sizes; the demo preset shrinks them.
+    group = f"head={name}"
     cfg = compose_config(
-        [group, "grid.xbound=[-16,16,1.0]", "grid.ybound=[-16,16,1.0]", "head.decoder.layer_nums=[1,1]"]
+        [
+            group,
+            "preset=nuscenes",
+            "grid.xbound=[-16,16,1.0]",
+            "grid.ybound=[-16,16,1.0]",
+            "head.decoder.layer_nums=[1,1]",
+        ]
     )
     head = instantiate(cfg.head, in_channels=6)
     assert head.decoder is not None and head.decoder.out_channels == 512
