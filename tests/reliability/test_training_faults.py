@@ -143,12 +143,6 @@ def test_sigkill_between_write_and_rename_keeps_the_previous_checkpoint(killed_i
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="engine/checkpoint.py leaves the temp file of a write killed before its rename forever "
-    "(one checkpoint's size per crash); the next save_checkpoint to that path should remove stale "
-    "'.<name>.*.tmp' siblings (docs/reliability.md, 'Changes requested')",
-)
 def test_stale_temp_file_of_a_killed_write_is_cleaned_up(killed_in_rename):
     r = run_cli(
         "contrastalign-train", [*KILL_ARGS, "trainer.resume=auto", f"hydra.run.dir={killed_in_rename}"]
@@ -198,12 +192,6 @@ def test_resume_accepts_changes_that_leave_model_and_trajectory_alone(change):
 
 
 # ----------------------------------------------------------------------------- unwritable output
-@pytest.mark.xfail(
-    strict=True,
-    reason="cli/train.py:check_run_dir_override checks hydra.run.dir only and skips multiruns, so an "
-    "uncreatable hydra.sweep.dir ends in Hydra's mkdir traceback; it should check hydra.sweep.dir when "
-    "-m/--multirun is given (docs/reliability.md, 'Changes requested')",
-)
 def test_uncreatable_sweep_dir_fails_before_any_job_with_a_message(tmp_path):
     blocker = tmp_path / "somefile"
     blocker.write_text("not a directory")
@@ -288,13 +276,6 @@ def test_disk_full_during_a_checkpoint_keeps_the_previous_one(disk_fills_after_f
     assert not (run_dir / "metrics.json").exists()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="a full disk surfaces from torch.save as a bare '[Errno 28] No space left on device' (no file "
-    "named) or as 'RuntimeError: [enforce fail at inline_container.cc] ... unexpected pos', depending on "
-    "where the write fails; engine/checkpoint.py:save_checkpoint should raise OSError(ENOSPC) naming the "
-    "file and saying the previous checkpoint is kept (docs/reliability.md, 'Changes requested')",
-)
 def test_disk_full_during_a_checkpoint_says_so(disk_fills_after_first_checkpoint):
     run_dir, err = disk_fills_after_first_checkpoint
     assert isinstance(err, OSError) and err.errno == errno.ENOSPC, repr(err)
@@ -405,7 +386,11 @@ def test_a_killed_data_worker_ends_the_cli_run_with_its_error(tmp_path):
     r, seconds = _cli_fault("kill_worker", 7, args, timeout=180)
     assert r.returncode == 1, describe(r)
     assert seconds < 120, f"the run took {seconds:.0f} s to end after its data worker died"
-    assert re.search(r"RuntimeError: DataLoader worker \(pid\(?s?\)? \d+\)", r.stderr), describe(r)
+    # One line, no traceback: what died, and the likely cause.
+    assert re.search(
+        r"error: a data-loading worker died \(DataLoader worker \(pid\(?s?\)? \d+\)", r.stderr
+    ), describe(r)
+    assert "Traceback" not in r.stderr, describe(r)
     assert "killed by signal: Killed" in r.stderr or "exited unexpectedly" in r.stderr, describe(r)
     # As above: the last checkpoint is from before the failing batch, and intact.
     assert 1 <= load_checkpoint(run_dir / "checkpoints" / "last.pt")["step"] < 4

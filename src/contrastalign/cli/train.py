@@ -265,6 +265,15 @@ def _hydra_main(cfg: DictConfig) -> float | None:
     except (FloatingPointError, CheckpointError, FileNotFoundError, OSError, ValueError) as e:
         print(f"{_prog()}: error: {e}", file=sys.stderr)
         sys.exit(1)
+    except RuntimeError as e:
+        if "DataLoader worker" not in str(e):
+            raise
+        print(
+            f"{_prog()}: error: a data-loading worker died ({e}); this is most often the kernel's "
+            "out-of-memory killer: lower trainer.num_workers or trainer.batch_size",
+            file=sys.stderr,
+        )
+        sys.exit(1)
     # The return value is what Hydra sweepers optimise: the clean mAP.
     return float(metrics["clean"]["mAP"]) if metrics and "clean" in metrics else None
 
@@ -280,20 +289,25 @@ _NO_RUN_DIR = {"-m", "--multirun", "-h", "--help", "--hydra-help", "-c", "--cfg"
 
 
 def check_run_dir_override(argv: list[str]) -> str | None:
-    """The error for an explicit ``hydra.run.dir=PATH`` that cannot be created, else None.
+    """The error for an explicit ``hydra.run.dir=PATH`` (or, with ``-m``, ``hydra.sweep.dir=PATH``)
+    that cannot be created, else None.
 
     Hydra would fail on it too, but only with a bare traceback of its ``mkdir``. Nothing is
     created: writability is probed with a temporary directory in the nearest existing ancestor.
     """
-    if _NO_RUN_DIR & set(argv) or any(a.startswith("--shell-completion") for a in argv):
+    multirun = bool({"-m", "--multirun"} & set(argv))
+    if (_NO_RUN_DIR - {"-m", "--multirun"}) & set(argv) or any(
+        a.startswith("--shell-completion") for a in argv
+    ):
         return None
-    dirs = [a.split("=", 1)[1] for a in argv if a.startswith("hydra.run.dir=")]
+    key = "hydra.sweep.dir=" if multirun else "hydra.run.dir="
+    dirs = [a.split("=", 1)[1] for a in argv if a.startswith(key)]
     if not dirs or "${" in dirs[-1]:
         return None
     path = Path(dirs[-1]).expanduser().absolute()
     if path.is_dir():
         return None
-    what = "choose another with hydra.run.dir=..."
+    what = f"choose another with {key}..."
     ancestor = path
     while not ancestor.exists():
         ancestor = ancestor.parent

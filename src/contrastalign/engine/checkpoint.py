@@ -15,9 +15,11 @@ is refused rather than executed.
 
 from __future__ import annotations
 
+import errno
 import os
 import pickle
 import random
+import shutil
 import tempfile
 import zipfile
 from pathlib import Path
@@ -58,14 +60,26 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
+def _remove_stale_temps(path: Path) -> None:
+    """Delete temp files left by earlier writes of ``path`` that were killed before their rename."""
+    for stale in path.parent.glob(f".{path.name}.*.tmp"):
+        try:
+            stale.unlink()
+        except OSError:
+            pass
+
+
 def save_checkpoint(state: dict[str, Any], path: str | Path, _before_rename=None) -> Path:
     """Atomically write ``state`` to ``path`` (temp file + fsync + rename).
 
-    ``_before_rename`` is a test hook called between the fsync and the rename (to simulate a
-    crash there).
+    A crash at any point leaves the previous file intact; temp files of earlier writes that were
+    killed before their rename are removed first. A full disk raises ``OSError(ENOSPC)`` naming
+    the file and the space left. ``_before_rename`` is a test hook called between the fsync and
+    the rename (to simulate a crash there).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    _remove_stale_temps(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
@@ -77,11 +91,25 @@ def save_checkpoint(state: dict[str, Any], path: str | Path, _before_rename=None
             _before_rename(Path(tmp))
         os.replace(tmp, path)
         _fsync_dir(path.parent)
-    except BaseException:
+    except BaseException as e:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if _is_disk_full(e):
+            free = shutil.disk_usage(path.parent).free / 1024**2
+            raise OSError(
+                errno.ENOSPC,
+                f"could not write checkpoint {path}: the disk is full ({free:.0f} MiB free); "
+                f"the previous checkpoint is kept; free space and resume with trainer.resume=auto",
+            ) from e
         raise
     return path
+
+
+def _is_disk_full(e: BaseException) -> bool:
+    # torch.save reports ENOSPC as an OSError, or as a RuntimeError from its zip writer.
+    if isinstance(e, OSError) and e.errno == errno.ENOSPC:
+        return True
+    return isinstance(e, RuntimeError) and ("unexpected pos" in str(e) or "No space left" in str(e))
 
 
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
