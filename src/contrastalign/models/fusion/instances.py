@@ -242,9 +242,14 @@ def splat_instances(
     """
     B, N, C = values.shape
     H, W = grid.H, grid.W
+    dtype = values.dtype
+    # Accumulate in float32 (also under bf16 autocast: scatter_add needs one dtype, and sums of
+    # many bf16 terms lose precision).
+    acc = torch.float32 if dtype in (torch.float16, torch.bfloat16) else dtype
+    values, boxes, weights = values.to(acc), boxes.to(acc), weights.to(acc)
     out = values.new_zeros(B, C, H * W)
     if N == 0:
-        return out.view(B, C, H, W)
+        return out.view(B, C, H, W).to(dtype)
     r = int(radius_cells)
     offs = torch.arange(-r, r + 1, device=values.device)
     dy, dx = torch.meshgrid(offs, offs, indexing="ij")
@@ -268,4 +273,4 @@ def splat_instances(
     flat = (row.clamp(0, H - 1) * W + col.clamp(0, W - 1)).reshape(B, -1)  # (B, N*S)
     contrib = (g[..., None] * values[:, :, None, :]).reshape(B, -1, C)  # (B, N*S, C)
     out.scatter_add_(2, flat[:, None, :].expand(B, C, flat.shape[1]), contrib.transpose(1, 2))
-    return out.view(B, C, H, W)
+    return out.view(B, C, H, W).to(dtype)
