@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import REPO_ROOT
 
 from contrastalign.config.compose import compose_config
 from contrastalign.data.dataset import build_source
 from contrastalign.data.misalign import parse_noise, projected_displacement
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
 
 SPECS = {
     "dong2023_s1": "spatial:dong2023:1",
