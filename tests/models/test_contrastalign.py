@@ -21,6 +21,8 @@ from contrastalign.models.fusion.contrastalign import (
     retrieve,
 )
 from contrastalign.models.fusion.instances import (
+    avg_pool_bev,
+    conv_splat_instances,
     RoIEmbedding,
     roi_sample_points,
     sample_roi_features,
@@ -355,3 +357,52 @@ def test_contrastalign_degenerate_inputs_stay_finite(case):
     assert len(inst) == 2 and {"lidar_boxes", "camera_boxes", "match", "similarity", "candidates"} <= set(
         inst[0]
     )
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(0, 6), k=st.sampled_from([1, 3, 5]), r=st.integers(1, 4))
+def test_conv_splat_equals_dense_conv_of_splat(seed, n, k, r):
+    """The footprint-only convolution against the reference: conv2d of the dense splat."""
+    rng = np.random.default_rng(seed)
+    boxes = torch.tensor(_random_boxes(rng, n, 9.0), dtype=torch.float64).reshape(1, n, 9)
+    # Some boxes near and beyond the border, where the window is clipped.
+    if n:
+        boxes[0, 0, :2] = torch.tensor([GRID.xbound[1] - 0.1, GRID.ybound[0] + 0.05], dtype=torch.float64)
+    values = torch.tensor(rng.normal(size=(1, n, 3)))
+    weights = torch.tensor(rng.uniform(0, 2, size=(1, n)))
+    kernel = torch.tensor(rng.normal(size=(4, 3, k, k)))
+    dense = torch.nn.functional.conv2d(
+        splat_instances(values, boxes, weights, GRID, 0.5, r), kernel, padding=k // 2
+    )
+    got = conv_splat_instances(values, boxes, weights, GRID, kernel, 0.5, r)
+    assert got.shape == dense.shape
+    torch.testing.assert_close(got, dense, atol=1e-10, rtol=1e-10)
+
+
+@pytest.mark.parametrize("stride", [1, 2, 3])
+def test_avg_pool_bev_equals_avg_pool2d(stride):
+    x = torch.randn(2, 3, 17, 22, dtype=torch.float64, requires_grad=True)
+    want = torch.nn.functional.avg_pool2d(x, stride)
+    got = avg_pool_bev(x, stride)
+    torch.testing.assert_close(got, want)
+    g = torch.randn_like(want)
+    (ga,) = torch.autograd.grad(want, x, g)
+    (gb,) = torch.autograd.grad(got, x, g)
+    torch.testing.assert_close(gb, ga)
+
+
+@pytest.mark.parametrize("fusion", ["contrastalign", "instances_only"])
+def test_sparse_instance_conv_equals_dense(fusion):
+    """``instance_conv=sparse`` (the default) and ``dense`` give the same fused BEV (to float
+    rounding; detections could swap near-tied peaks, so the BEVs are compared)."""
+    model, batch = _demo_batch(fusion)
+    dense, _ = _demo_batch(fusion, **{"fusion.instance_conv": "dense"})
+    dense.load_state_dict(model.state_dict())
+    bevs = []
+    for m in (model, dense):
+        m.eval()
+        m.fusion.register_forward_hook(lambda mod, args, out: bevs.append(out.bev))
+        with torch.no_grad():
+            m(batch)
+    assert bevs[0].abs().max() > 0
+    torch.testing.assert_close(bevs[0], bevs[1], atol=1e-4, rtol=1e-4)

@@ -63,6 +63,7 @@ class ContrastAlignFusionConfig:
     splat_sigma_scale: float = 0.5
     splat_radius_cells: int = 4
     viz_score_threshold: float = 0.1
+    instance_conv: str = "sparse"
 
 
 @dataclass
@@ -79,6 +80,7 @@ class InstancesOnlyFusionConfig:
     instance_loss_weight: float = 1.0
     splat_sigma_scale: float = 0.5
     splat_radius_cells: int = 4
+    instance_conv: str = "sparse"
 
 
 def register_instances(cs: ConfigStore) -> None:

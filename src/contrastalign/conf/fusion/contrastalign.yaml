@@ -26,3 +26,4 @@ gt_roi_jitter: [0.3, 0.05, 0.05]  # camera GT RoIs: centre std (m), log-size std
 splat_sigma_scale: 0.5      # Gaussian footprint: std = 0.5 * half-length / half-width
 splat_radius_cells: 4
 viz_score_threshold: 0.1    # proposals below this score are not sent to the recording
+instance_conv: sparse      # sparse: instance channels convolved on their footprints only; dense: the plain fuser(cat) (same result)

@@ -14,3 +14,4 @@ instance_channels: 64
 instance_loss_weight: 1.0
 splat_sigma_scale: 0.5
 splat_radius_cells: 4
+instance_conv: sparse      # sparse: instance channels convolved on their footprints only; dense: the plain fuser(cat) (same result)

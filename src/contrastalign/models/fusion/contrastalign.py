@@ -29,6 +29,14 @@ Training and inference (the retrieval, the same path in both):
 GT boxes may be added to both proposal sets in training (``gt_rois``; jittered for the camera
 set) so that the contrastive loss has positives before the proposal heads are trained. They are
 used for the loss only: retrieval and fusion use the predicted proposals, as at inference.
+
+Speed (``docs/performance.md``; the results are the same to float rounding):
+- one RoI-feature and embedding pass serves both the loss and the retrieval: the GT RoIs are
+  appended after the predicted proposals, so the retrieval reads the first rows;
+- the fuser's 3 x 3 convolution is split by input channels: the dense part runs on
+  ``cat([camera_bev, lidar_bev])`` and the instance channels, zero outside the footprints, are
+  convolved on the footprints only (``instances.conv_splat_instances``; ``instance_conv="dense"``
+  restores the plain ``fuser(cat([camera, lidar, instances]))`` for comparison).
 """
 
 from __future__ import annotations
@@ -46,6 +54,7 @@ from contrastalign.models.fusion.instances import (
     ProposalHead,
     Proposals,
     RoIEmbedding,
+    conv_splat_instances,
     pad_proposals,
     sample_roi_features,
     splat_instances,
@@ -180,8 +189,17 @@ def _jitter_boxes(boxes: Tensor, centre_std: float, size_std: float, yaw_std: fl
 
 
 # ----------------------------------------------------------------------------- modules
+INSTANCE_CONV = ("sparse", "dense")
+
+
 class _InstanceBase(Fusion):
-    """Shared by ContrastAlign and instances_only: the two proposal heads and RoI features."""
+    """Shared by ContrastAlign and instances_only: the two proposal heads, RoI features and the
+    fuser over the BEVs plus the splatted instance channels.
+
+    ``instance_conv``: ``sparse`` (default) convolves the instance channels on their footprints
+    only; ``dense`` splats them into (B, C, H, W) maps and runs the fuser on the concatenation.
+    Both give the same output to float rounding; ``benchmarks/contrastalign_overhead.py`` times them.
+    """
 
     def __init__(
         self,
@@ -198,8 +216,12 @@ class _InstanceBase(Fusion):
         splat_sigma_scale: float,
         splat_radius_cells: int,
         proposal_stride: int = 1,
+        instance_conv: str = "sparse",
     ):
         super().__init__()
+        if instance_conv not in INSTANCE_CONV:
+            raise ValueError(f"instance_conv must be one of {INSTANCE_CONV}, got {instance_conv!r}")
+        self.instance_conv = instance_conv
         self.grid = BEVGrid.from_bounds(xbound, ybound)
         self.out_channels = int(out_channels)
         kw = dict(
@@ -218,11 +240,15 @@ class _InstanceBase(Fusion):
 
     def _proposal_losses(self, preds_l, preds_c, batch) -> dict[str, Tensor]:
         out = {}
+        # Both heads work on one grid: their heatmap targets are drawn once.
+        shared = None
+        if self.lidar_instance.same_targets(self.camera_instance):
+            shared = self.lidar_instance.head.targets(batch, preds_l["heatmap_logits"].device)
         for name, head, preds in (
             ("lidar_instance", self.lidar_instance, preds_l),
             ("camera_instance", self.camera_instance, preds_c),
         ):
-            for k, v in head.loss(preds, batch).items():
+            for k, v in head.loss(preds, batch, shared).items():
                 out[f"loss_{name}_{k.removeprefix('loss_')}"] = self.instance_loss_weight * v
         return out
 
@@ -230,6 +256,33 @@ class _InstanceBase(Fusion):
         return splat_instances(
             values, boxes, weights, self.grid, self.splat_sigma_scale, self.splat_radius_cells
         )
+
+    def _fuse(self, dense: list[Tensor], instances: list[tuple[Tensor, Tensor, Tensor]]) -> Tensor:
+        """``fuser(cat([*dense, *splats]))``, where ``splats[i] = splat_instances(*instances[i])``.
+
+        Args: dense: (B, C_j, H, W) BEVs; instances: (values (B, N, C_i), boxes (B, N, >=7),
+            weights (B, N)) per instance set. Returns (B, out_channels, H, W).
+        """
+        if self.instance_conv == "dense":
+            return self.fuser(torch.cat([*dense, *(self._splat(*t) for t in instances)], 1))
+        conv, bn, relu = self.fuser
+        x = torch.cat(dense, 1)
+        c0 = x.shape[1]
+        # The fuser's conv has no bias, so it splits into a sum over its input-channel blocks.
+        y = F.conv2d(x, conv.weight[:, :c0], None, conv.stride, conv.padding)
+        for values, boxes, weights in instances:
+            c1 = c0 + values.shape[-1]
+            y = y + conv_splat_instances(
+                values,
+                boxes,
+                weights,
+                self.grid,
+                conv.weight[:, c0:c1],
+                self.splat_sigma_scale,
+                self.splat_radius_cells,
+            )
+            c0 = c1
+        return relu(bn(y))
 
 
 class ContrastAlignFusion(_InstanceBase):
@@ -245,7 +298,7 @@ class ContrastAlignFusion(_InstanceBase):
         embed_dim, embed_hidden: the contrastive space and the RoI MLPs' width.
         gt_rois: add GT boxes to both proposal sets in training (loss only); camera GT RoIs are
             jittered by ``gt_roi_jitter`` (centre std m, log-size std, yaw std rad).
-        instance_fusion: False gives ``instances_only`` behaviour (see that class).
+        instance_conv: ``sparse`` | ``dense`` (see ``_InstanceBase``; same result).
     """
 
     KNOBS = ("tau", "k", "temperature")
@@ -276,6 +329,7 @@ class ContrastAlignFusion(_InstanceBase):
         splat_sigma_scale: float = 0.5,
         splat_radius_cells: int = 4,
         viz_score_threshold: float = 0.1,
+        instance_conv: str = "sparse",
     ):
         super().__init__(
             camera_channels,
@@ -291,6 +345,7 @@ class ContrastAlignFusion(_InstanceBase):
             splat_sigma_scale,
             splat_radius_cells,
             proposal_stride,
+            instance_conv,
         )
         if loss_form not in ("infonce", "eq10"):
             raise ValueError(f"fusion.loss_form must be 'infonce' or 'eq10', got {loss_form!r}")
@@ -314,17 +369,54 @@ class ContrastAlignFusion(_InstanceBase):
         props_c = self.camera_instance.proposals(preds_c)
         losses: dict[str, Tensor] = {}
         viz: dict = {}
+        rois_l, rois_c = props_l, props_c
         if self.training:
             losses.update(self._proposal_losses(preds_l, preds_c, batch))
-            losses["loss_align"] = self.loss_weight * self._contrastive_loss(
-                camera_bev, lidar_bev, props_l, props_c, batch, viz
+            if self.gt_rois:
+                rois_l, rois_c = self.training_rois(props_l, props_c, batch)
+        # One RoI pass for the loss (every RoI) and the retrieval (the predicted proposals, which
+        # come first in rois_*): grid sampling and the MLPs work row by row.
+        f_l = sample_roi_features(lidar_bev, rois_l.boxes, self.grid)  # (B, N', 5 C_l)
+        f_c = sample_roi_features(camera_bev, rois_c.boxes, self.grid)  # (B, M', 5 C_c)
+        z_l_all, z_c_all = self.embed_lidar(f_l), self.embed_camera(f_c)
+        if self.training:
+            losses["loss_align"] = self.loss_weight * self.contrastive_loss(
+                rois_l, rois_c, z_l_all, z_c_all, viz
             )
 
         # Retrieval + fusion on the predicted proposals (identical in training and inference).
-        f_l = sample_roi_features(lidar_bev, props_l.boxes, self.grid)  # (B, N, 5 C_l)
-        f_c = sample_roi_features(camera_bev, props_c.boxes, self.grid)  # (B, M, 5 C_c)
-        z_l, z_c = self.embed_lidar(f_l), self.embed_camera(f_c)
-        v_c = self.value_camera(f_c)  # (B, M, C_inst)
+        z_l, z_c = z_l_all[:, : props_l.num], z_c_all[:, : props_c.num]
+        v_c = self.value_camera(f_c[:, : props_c.num])  # (B, M, C_inst)
+        gathered, weight, matches = self.retrieval(props_l, props_c, z_l, z_c, v_c)
+        gathered = gathered + _graph_anchor(v_c, z_l, z_c)
+        values = torch.cat([gathered * weight[..., None], weight[..., None]], -1)
+        fused = self._fuse(
+            [camera_bev, lidar_bev], [(values, props_l.boxes, (weight > 0).to(weight.dtype))]
+        )
+        viz["instances"] = self._viz(props_l, props_c, matches, viz.pop("_train", None))
+        return FusionOutput(bev=fused, losses=losses, viz=viz)
+
+    def training_rois(self, props_l: Proposals, props_c: Proposals, batch) -> tuple[Proposals, Proposals]:
+        """The proposals with each sample's GT boxes appended (jittered by ``gt_roi_jitter`` for
+        the camera set): the loss's RoIs. The first ``props.num`` rows stay the proposals."""
+        dev = props_c.boxes.device
+        cam_gt = [
+            _jitter_boxes(torch.nan_to_num(g.to(dev).float()), *self.gt_roi_jitter) for g in batch.gt_boxes
+        ]
+        return (
+            pad_proposals(props_l, batch.gt_boxes, batch.gt_labels),
+            pad_proposals(props_c, cam_gt, batch.gt_labels),
+        )
+
+    def retrieval(
+        self, props_l: Proposals, props_c: Proposals, z_l: Tensor, z_c: Tensor, v_c: Tensor
+    ) -> tuple[Tensor, Tensor, list]:
+        """Per sample, ``retrieve`` among the valid proposals.
+
+        Args: z_l (B, N, D), z_c (B, M, D) embeddings and v_c (B, M, C_inst) values of the proposals.
+        Returns: (gathered (B, N, C_inst) the matched camera values (0 without a match), weight
+            (B, N) their similarities (0 without a match), per-sample (li, ci, match, sim, cand)).
+        """
         B, N = props_l.scores.shape
         gathered = v_c.new_zeros(B, N, self.instance_channels)
         weight = v_c.new_zeros(B, N)
@@ -344,35 +436,19 @@ class ContrastAlignFusion(_InstanceBase):
             gathered[b, li[ok]] = v_c[b, ci[match[ok]]]
             weight[b, li[ok]] = sim[ok]
             matches.append((li, ci, match, sim, cand))
-        gathered = gathered + _graph_anchor(v_c, z_l, z_c)
-        inst = self._splat(
-            torch.cat([gathered * weight[..., None], weight[..., None]], -1),
-            props_l.boxes,
-            (weight > 0).to(weight.dtype),
-        )
-        fused = self.fuser(torch.cat([camera_bev, lidar_bev, inst], 1))
-        viz["instances"] = self._viz(props_l, props_c, matches, viz.pop("_train", None))
-        return FusionOutput(bev=fused, losses=losses, viz=viz)
+        return gathered, weight, matches
 
-    def _contrastive_loss(
-        self, camera_bev, lidar_bev, props_l: Proposals, props_c: Proposals, batch, viz
+    def contrastive_loss(
+        self, rois_l: Proposals, rois_c: Proposals, z_l_all: Tensor, z_c_all: Tensor, viz: dict
     ) -> Tensor:
-        if self.gt_rois:
-            cam_gt = [
-                _jitter_boxes(torch.nan_to_num(g.to(camera_bev.device).float()), *self.gt_roi_jitter)
-                for g in batch.gt_boxes
-            ]
-            props_l = pad_proposals(props_l, batch.gt_boxes, batch.gt_labels)
-            props_c = pad_proposals(props_c, cam_gt, batch.gt_labels)
-        f_l = sample_roi_features(lidar_bev, props_l.boxes, self.grid)
-        f_c = sample_roi_features(camera_bev, props_c.boxes, self.grid)
-        z_l_all, z_c_all = self.embed_lidar(f_l), self.embed_camera(f_c)
+        """Eq. 7-10 over the valid RoIs of every sample: IoU > tau positives, K nearest negatives,
+        InfoNCE. z_l_all (B, N', D), z_c_all (B, M', D): the RoIs' embeddings."""
         zl, zp, zn, nv = [], [], [], []
         train_viz = []
-        for b in range(len(f_l)):
-            li = props_l.valid[b].nonzero().squeeze(1)
-            ci = props_c.valid[b].nonzero().squeeze(1)
-            bl, bc = props_l.boxes[b, li], props_c.boxes[b, ci]
+        for b in range(len(z_l_all)):
+            li = rois_l.valid[b].nonzero().squeeze(1)
+            ci = rois_c.valid[b].nonzero().squeeze(1)
+            bl, bc = rois_l.boxes[b, li], rois_c.boxes[b, ci]
             pi, pj, _ = positive_pairs(bl, bc, self.tau)
             exclude = None
             if len(pi) and len(ci):
@@ -444,6 +520,7 @@ class InstancesOnlyFusion(_InstanceBase):
         instance_loss_weight: float = 1.0,
         splat_sigma_scale: float = 0.5,
         splat_radius_cells: int = 4,
+        instance_conv: str = "sparse",
     ):
         super().__init__(
             camera_channels,
@@ -459,6 +536,7 @@ class InstancesOnlyFusion(_InstanceBase):
             splat_sigma_scale,
             splat_radius_cells,
             proposal_stride,
+            instance_conv,
         )
         self.value_lidar = nn.Linear(5 * lidar_channels, instance_channels)
         self.value_camera = nn.Linear(5 * camera_channels, instance_channels)
@@ -472,7 +550,11 @@ class InstancesOnlyFusion(_InstanceBase):
         losses = self._proposal_losses(preds_l, preds_c, batch) if self.training else {}
         v_l = self.value_lidar(sample_roi_features(lidar_bev, props_l.boxes, self.grid))
         v_c = self.value_camera(sample_roi_features(camera_bev, props_c.boxes, self.grid))
-        inst_l = self._splat(v_l, props_l.boxes, props_l.scores * props_l.valid)
-        inst_c = self._splat(v_c, props_c.boxes, props_c.scores * props_c.valid)
-        fused = self.fuser(torch.cat([camera_bev, lidar_bev, inst_l, inst_c], 1))
+        fused = self._fuse(
+            [camera_bev, lidar_bev],
+            [
+                (v_l, props_l.boxes, props_l.scores * props_l.valid),
+                (v_c, props_c.boxes, props_c.scores * props_c.valid),
+            ],
+        )
         return FusionOutput(bev=fused, losses=losses, viz={})

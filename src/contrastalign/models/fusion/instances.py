@@ -13,6 +13,11 @@ c_left, c_right] ... formed by concatenating all sampling features" -> (N, 5 x C
 - ``roi_sample_points`` / ``sample_roi_features``: the 5 bilinear samples per proposal.
 - ``splat_instances``: writes per-instance vectors into a BEV tensor at each box's footprint
   (an oriented Gaussian), used by InstanceFusion and by ``instances_only``.
+- ``conv_splat_instances``: ``conv2d(splat_instances(...), weight)`` computed on the footprints
+  only. The instance channels of the fuser's input are zero outside the few footprints, so the
+  fusions convolve them this way instead of densely (``docs/performance.md``).
+- ``avg_pool_bev``: ``F.avg_pool2d(x, s)`` by strided adds (the proposal heads' input; the NCHW
+  CPU kernel of ``avg_pool2d`` is about 10x slower at these sizes).
 
 Shapes: B samples, N proposals per sample (padded, with a validity mask), C BEV channels,
 (H, W) the BEV grid (rows = y, columns = x; ``geometry/grid.py``). Boxes are
@@ -38,6 +43,8 @@ __all__ = [
     "sample_roi_features",
     "RoIEmbedding",
     "splat_instances",
+    "conv_splat_instances",
+    "avg_pool_bev",
     "pad_proposals",
 ]
 
@@ -117,11 +124,16 @@ class ProposalHead(nn.Module):
 
     def forward(self, bev: Tensor) -> dict[str, Tensor]:
         if self.stride > 1:
-            bev = F.avg_pool2d(bev, self.stride)
+            bev = avg_pool_bev(bev, self.stride)
         return self.head(bev)
 
-    def loss(self, preds: dict[str, Tensor], batch) -> dict[str, Tensor]:
-        return self.head.loss(preds, batch)
+    def loss(self, preds: dict[str, Tensor], batch, targets: tuple | None = None) -> dict[str, Tensor]:
+        return self.head.loss(preds, batch, targets)
+
+    def same_targets(self, other: ProposalHead) -> bool:
+        """Whether ``other`` draws the same heatmap targets (same grid, classes and radius rule)."""
+        a, b = self.head, other.head
+        return (a.grid, a.num_classes, a.target_args) == (b.grid, b.num_classes, b.target_args)
 
     @torch.no_grad()
     def proposals(self, preds: dict[str, Tensor]) -> Proposals:
@@ -217,6 +229,74 @@ class RoIEmbedding(nn.Module):
         return self.mlp(x)
 
 
+def avg_pool_bev(x: Tensor, stride: int) -> Tensor:
+    """``F.avg_pool2d(x, stride)`` (kernel = stride, no padding, trailing rows/columns that do not
+    fill a window dropped) for (B, C, H, W) -> (B, C, H // stride, W // stride).
+
+    Rows are summed first (contiguous runs of W values), then columns, by strided adds: on CPU
+    this is about 10x faster than ``avg_pool2d``'s NCHW kernel on BEV-sized maps, forward and
+    backward (``benchmarks/contrastalign_overhead.py`` times both).
+    """
+    s = int(stride)
+    if s == 1:
+        return x
+    B, C, H, W = x.shape
+    h, w = H // s, W // s
+    if h == 0 or w == 0:
+        raise ValueError(f"avg_pool_bev: a {H} x {W} map is smaller than the pooling stride {s}")
+    rows = x[:, :, : h * s, : w * s].reshape(B, C, h, s, w * s)
+    acc = rows[:, :, :, 0]
+    for i in range(1, s):
+        acc = acc + rows[:, :, :, i]
+    cols = acc.reshape(B, C, h, w, s)
+    out = cols[..., 0]
+    for j in range(1, s):
+        out = out + cols[..., j]
+    return out * (1.0 / (s * s))
+
+
+def _footprints(
+    boxes: Tensor, weights: Tensor, grid: BEVGrid, sigma_scale: float, radius_cells: int
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """The oriented-Gaussian footprint of every box on its (2r + 1)^2 window of cells.
+
+    Args: boxes (B, N, >=7), weights (B, N), both of the dtype to compute in.
+    Returns: ``(row0, col0, offsets, g)``: the centre cell (B, N) int64 of each box, the window's
+        (S, 2) [dy, dx] offsets (S = (2r + 1)^2, row-major), and g (B, N, S), the Gaussian times
+        the box's weight, 0 at window cells outside the grid.
+    """
+    H, W = grid.H, grid.W
+    r = int(radius_cells)
+    offs = torch.arange(-r, r + 1, device=boxes.device)
+    dy, dx = torch.meshgrid(offs, offs, indexing="ij")
+    dx, dy = dx.reshape(-1), dy.reshape(-1)  # (S,)
+    col0 = torch.floor((boxes[..., 0] - grid.xbound[0]) / grid.dx).long()  # (B, N)
+    row0 = torch.floor((boxes[..., 1] - grid.ybound[0]) / grid.dy).long()
+    col = col0[..., None] + dx  # (B, N, S)
+    row = row0[..., None] + dy
+    # Metric offset of each window cell's centre from the box centre.
+    px = (col.to(boxes.dtype) + 0.5) * grid.dx + grid.xbound[0] - boxes[..., 0:1]
+    py = (row.to(boxes.dtype) + 0.5) * grid.dy + grid.ybound[0] - boxes[..., 1:2]
+    c, s = torch.cos(boxes[..., 6:7]), torch.sin(boxes[..., 6:7])
+    along = c * px + s * py
+    across = -s * px + c * py
+    half_cell = 0.5 * min(grid.dx, grid.dy)
+    sl = (sigma_scale * boxes[..., 3:4] / 2).clamp(min=half_cell)
+    sw = (sigma_scale * boxes[..., 4:5] / 2).clamp(min=half_cell)
+    g = torch.exp(-0.5 * ((along / sl) ** 2 + (across / sw) ** 2))  # (B, N, S)
+    inside = (col >= 0) & (col < W) & (row >= 0) & (row < H)
+    return row0, col0, torch.stack([dy, dx], 1), g * inside * weights[..., None]
+
+
+def _acc_dtype(*tensors: Tensor) -> torch.dtype:
+    # Accumulate in float32 (also under bf16 autocast: scatter_add needs one dtype, and sums of
+    # many bf16 terms lose precision).
+    dtype = tensors[0].dtype
+    for t in tensors[1:]:
+        dtype = torch.promote_types(dtype, t.dtype)
+    return torch.float32 if dtype in (torch.float16, torch.bfloat16) else dtype
+
+
 def splat_instances(
     values: Tensor,
     boxes: Tensor,
@@ -243,34 +323,83 @@ def splat_instances(
     B, N, C = values.shape
     H, W = grid.H, grid.W
     dtype = values.dtype
-    # Accumulate in float32 (also under bf16 autocast: scatter_add needs one dtype, and sums of
-    # many bf16 terms lose precision).
-    acc = torch.float32 if dtype in (torch.float16, torch.bfloat16) else dtype
+    acc = _acc_dtype(values)
     values, boxes, weights = values.to(acc), boxes.to(acc), weights.to(acc)
     out = values.new_zeros(B, C, H * W)
     if N == 0:
         return out.view(B, C, H, W).to(dtype)
-    r = int(radius_cells)
-    offs = torch.arange(-r, r + 1, device=values.device)
-    dy, dx = torch.meshgrid(offs, offs, indexing="ij")
-    dx, dy = dx.reshape(-1), dy.reshape(-1)  # (S,)
-    cx = (boxes[..., 0] - grid.xbound[0]) / grid.dx  # continuous col
-    cy = (boxes[..., 1] - grid.ybound[0]) / grid.dy
-    col = torch.floor(cx).long()[..., None] + dx  # (B, N, S)
-    row = torch.floor(cy).long()[..., None] + dy
-    # Metric offset of each window cell's centre from the box centre.
-    px = (col.to(values.dtype) + 0.5) * grid.dx + grid.xbound[0] - boxes[..., 0:1]
-    py = (row.to(values.dtype) + 0.5) * grid.dy + grid.ybound[0] - boxes[..., 1:2]
-    c, s = torch.cos(boxes[..., 6:7]), torch.sin(boxes[..., 6:7])
-    along = c * px + s * py
-    across = -s * px + c * py
-    half_cell = 0.5 * min(grid.dx, grid.dy)
-    sl = (sigma_scale * boxes[..., 3:4] / 2).clamp(min=half_cell)
-    sw = (sigma_scale * boxes[..., 4:5] / 2).clamp(min=half_cell)
-    g = torch.exp(-0.5 * ((along / sl) ** 2 + (across / sw) ** 2))  # (B, N, S)
-    inside = (col >= 0) & (col < W) & (row >= 0) & (row < H)
-    g = g * inside * weights[..., None]
-    flat = (row.clamp(0, H - 1) * W + col.clamp(0, W - 1)).reshape(B, -1)  # (B, N*S)
+    row0, col0, offs, g = _footprints(boxes, weights, grid, sigma_scale, radius_cells)
+    row = (row0[..., None] + offs[:, 0]).clamp(0, H - 1)
+    col = (col0[..., None] + offs[:, 1]).clamp(0, W - 1)
+    flat = (row * W + col).reshape(B, -1)  # (B, N*S); cells outside the grid carry g = 0
     contrib = (g[..., None] * values[:, :, None, :]).reshape(B, -1, C)  # (B, N*S, C)
     out.scatter_add_(2, flat[:, None, :].expand(B, C, flat.shape[1]), contrib.transpose(1, 2))
     return out.view(B, C, H, W).to(dtype)
+
+
+def conv_splat_instances(
+    values: Tensor,
+    boxes: Tensor,
+    weights: Tensor,
+    grid: BEVGrid,
+    weight: Tensor,
+    sigma_scale: float = 0.5,
+    radius_cells: int = 4,
+) -> Tensor:
+    """``F.conv2d(splat_instances(values, boxes, weights, grid, ...), weight, padding=k // 2)``
+    without the dense (B, C, H, W) map.
+
+    The splat is linear in the values, so each instance's share of the convolution is its
+    (2r + 1)^2 Gaussian window convolved with its own 3 x 3 (k_h x k_w) kernel
+    ``U_i[o, k] = sum_c weight[o, c, k] values_i[c]``: a (2r + 1 + 2 p)^2 patch, p = k // 2,
+    scattered into the grid. Cost: N (C + (2r + 1 + 2p)^2) O k_h k_w multiply-adds instead of
+    H W C O k_h k_w (at the demo preset, 50 instances: 4.5 M instead of 311 M).
+
+    Args:
+        values (B, N, C), boxes (B, N, >=7), weights (B, N), grid, sigma_scale, radius_cells:
+            as ``splat_instances``.
+        weight: (O, C, k_h, k_w) a stride-1, unbiased convolution's kernel, odd k_h and k_w
+            ("same" zero padding).
+
+    Returns:
+        (B, O, H, W), in float32 for half-precision inputs (and under autocast), else in the
+        promoted dtype of ``values`` and ``weight``.
+    """
+    B, N, C = values.shape
+    if weight.ndim != 4 or weight.shape[1] != C or weight.shape[2] % 2 == 0 or weight.shape[3] % 2 == 0:
+        raise ValueError(
+            f"conv_splat_instances: weight must be (O, {C}, k_h, k_w) with odd k_h, k_w for {C}-channel "
+            f"values, got {tuple(weight.shape)}"
+        )
+    O, _, kh, kw = weight.shape
+    ph, pw = kh // 2, kw // 2
+    H, W = grid.H, grid.W
+    acc = _acc_dtype(values, weight)
+    with torch.autocast(device_type=values.device.type, enabled=False):
+        values, boxes, weights, weight = values.to(acc), boxes.to(acc), weights.to(acc), weight.to(acc)
+        out = values.new_zeros(B, O, H * W)
+        if N == 0:
+            return out.view(B, O, H, W) + weight.sum() * 0.0
+        r = int(radius_cells)
+        n = 2 * r + 1
+        row0, col0, _, g = _footprints(boxes, weights, grid, sigma_scale, r)
+        # patches[i, k, l]: the window's Gaussian at the input cell that kernel tap k reads for
+        # output cell l of the extended (n + 2 ph) x (n + 2 pw) window (zero beyond the window).
+        windows = F.pad(g.reshape(B * N, 1, n, n), (2 * pw, 2 * pw, 2 * ph, 2 * ph))
+        patches = F.unfold(windows, (kh, kw))  # (B N, kh kw, L)
+        ey = torch.arange(-(r + ph), r + ph + 1, device=values.device)
+        ex = torch.arange(-(r + pw), r + pw + 1, device=values.device)
+        row = row0[..., None, None] + ey[:, None]  # (B, N, n + 2 ph, 1)
+        col = col0[..., None, None] + ex[None, :]  # (B, N, 1, n + 2 pw)
+        # Output cells outside the grid do not exist (masked on the small patches, not on the
+        # O-channel contributions).
+        inside = (row >= 0) & (row < H) & (col >= 0) & (col < W)
+        patches = patches * inside.reshape(B * N, 1, -1)
+        kernels = (values.reshape(B * N, C) @ weight.permute(1, 0, 2, 3).reshape(C, -1)).view(
+            B * N, O, kh * kw
+        )
+        contrib = torch.bmm(kernels, patches)  # (B N, O, L)
+        contrib = contrib.view(B, N, O, -1).permute(0, 2, 1, 3).reshape(B, O, -1)  # (B, O, N L)
+        flat = (row.clamp(0, H - 1) * W + col.clamp(0, W - 1)).reshape(B, 1, -1)  # (B, 1, N L)
+        out.scatter_add_(2, flat.expand(B, O, flat.shape[2]), contrib)
+        return out.view(B, O, H, W)

@@ -195,13 +195,21 @@ class CenterPointHead(nn.Module):
             "box_codes": self.box_branch(x),
         }
 
-    def loss(self, preds: dict[str, Tensor], batch: Batch) -> dict[str, Tensor]:
-        """``loss_heatmap`` (Gaussian focal / peaks) and ``loss_bbox`` (L1 at GT cells / GT count), weighted."""
+    def targets(self, batch: Batch, device: torch.device) -> tuple[Tensor, list]:
+        """``batch_heatmap_targets`` on this head's grid: ((B, num_classes, H, W), per-sample targets)."""
+        return batch_heatmap_targets(
+            batch.gt_boxes, batch.gt_labels, self.grid, self.num_classes, device, **self.target_args
+        )
+
+    def loss(self, preds: dict[str, Tensor], batch: Batch, targets: tuple | None = None) -> dict[str, Tensor]:
+        """``loss_heatmap`` (Gaussian focal / peaks) and ``loss_bbox`` (L1 at GT cells / GT count), weighted.
+
+        ``targets``: this batch's ``self.targets(batch, device)``, when a caller already has them
+        (two heads on one grid share them).
+        """
         # Losses in float32 even under autocast: focal terms underflow in half precision.
         logits, codes = preds["heatmap_logits"].float(), preds["box_codes"].float()
-        target_heatmap, per_sample = batch_heatmap_targets(
-            batch.gt_boxes, batch.gt_labels, self.grid, self.num_classes, logits.device, **self.target_args
-        )
+        target_heatmap, per_sample = targets if targets is not None else self.targets(batch, logits.device)
         pred_rows, target_rows = [], []
         for b, t in enumerate(per_sample):
             cols, rows = t.cells[:, 0], t.cells[:, 1]
