@@ -104,3 +104,41 @@ def test_knob_warning_matches_what_the_composed_model_reads(fusion):
         else:
             assert len(msgs) == 1 and shown == msgs, f"{fusion} ignores {knob}, expected one warning: {msgs}"
             assert f"override '{override}' is ignored by the chosen fusion" in msgs[0]
+
+
+@pytest.mark.slow
+def test_joblib_sweep_runs_with_dataloader_workers(tmp_path):
+    """``hydra/launcher=joblib`` jobs start DataLoader workers (loky's default start method
+    cannot) and each finishes with its metrics."""
+    pytest.importorskip("hydra_plugins.hydra_joblib_launcher")
+    sweep_dir = tmp_path / "multirun"
+    cheap = [a for a in CHEAP if not a.startswith(("trainer.threads", "trainer.num_workers"))]
+    r = run_cli(
+        "contrastalign-train",
+        [
+            "-m",
+            "hydra/launcher=joblib",
+            "hydra.launcher.n_jobs=2",
+            "fusion=lidar_only,concat",
+            *cheap,
+            "trainer.threads=0",
+            "trainer.num_workers=1",
+            "eval.num_workers=1",
+            f"hydra.sweep.dir={sweep_dir}",
+        ],
+        cwd=tmp_path,
+        timeout=600,
+    )
+    assert r.returncode == 0, describe(r)
+    assert sorted(p.parent.name for p in sweep_dir.glob("*/metrics.json")) == ["0", "1"], describe(r)
+
+
+def test_launcher_threads_split_the_cores():
+    from contrastalign.cli.train import launcher_threads
+
+    assert launcher_threads(None, 2) == 0  # no parallel launcher: torch's default
+    assert launcher_threads(2, 2) == 1
+    assert launcher_threads(3, 16) == 5
+    assert launcher_threads(8, 2) == 1  # never 0 threads
+    assert launcher_threads(-1, 4) == 1  # joblib -1: all cores, one job each
+    assert launcher_threads(-2, 4) == 1  # -2: 3 jobs on 4 cores

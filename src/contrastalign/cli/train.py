@@ -27,6 +27,25 @@ from contrastalign.config import register_configs
 register_configs()
 
 
+def launcher_threads(n_jobs: int | None, cores: int | None = None) -> int:
+    """Torch threads for one job of a parallel local launcher (joblib) running ``n_jobs`` jobs:
+    cores // n_jobs, at least 1, so that jobs x threads fits the machine (joblib's negative
+    n_jobs: cores + 1 + n_jobs). 0 (torch's default) without such a launcher (``n_jobs`` None/0)."""
+    if not n_jobs:
+        return 0
+    cores = cores or os.cpu_count() or 1
+    n = int(n_jobs) if int(n_jobs) > 0 else max(1, cores + 1 + int(n_jobs))
+    return max(1, cores // n)
+
+
+def _launcher_n_jobs() -> int | None:
+    """The Hydra launcher's ``n_jobs`` (joblib), None outside Hydra or for other launchers."""
+    if not HydraConfig.initialized():
+        return None
+    launcher = HydraConfig.get().launcher
+    return launcher.get("n_jobs") if launcher is not None else None
+
+
 def _run_id() -> str:
     # torchrun ranks must agree on one directory: key it on the elastic run id when present.
     rid = os.environ.get("TORCHELASTIC_RUN_ID")
@@ -90,8 +109,9 @@ def train(
     task_overrides = list(task_overrides)
     check_knobs(cfg, task_overrides)
     settings = [parse_noise(s, seed=int(cfg.eval.seed)) for s in cfg.eval.noise]
-    if cfg.trainer.threads > 0:
-        torch.set_num_threads(int(cfg.trainer.threads))
+    threads = int(cfg.trainer.threads) or launcher_threads(_launcher_n_jobs())
+    if threads > 0:
+        torch.set_num_threads(threads)
     # Redrawn bars only clutter a log file or a cluster job's output (ProgressHook then prints
     # plain lines; the evaluation stays quiet).
     progress = bool(cfg.trainer.progress) and sys.stderr.isatty()

@@ -31,6 +31,7 @@ import torch
 import torch.utils.data
 from torch.nn.parallel import DistributedDataParallel
 
+from contrastalign.data.workers import worker_context
 from contrastalign.engine.checkpoint import (
     CheckpointError,
     load_checkpoint,
@@ -180,9 +181,9 @@ class Trainer:
             self.dataset.set_epoch(self.epoch)
         gen = torch.Generator()
         gen.manual_seed(int(self.sampler.seed) + 1000 * self.epoch + self.dist.rank)
-        return torch.utils.data.DataLoader(
-            self.dataset, sampler=self.sampler, drop_last=True, generator=gen, **self.loader_kwargs
-        )
+        kw = dict(self.loader_kwargs)
+        kw.setdefault("multiprocessing_context", worker_context(int(kw.get("num_workers", 0))))
+        return torch.utils.data.DataLoader(self.dataset, sampler=self.sampler, drop_last=True, generator=gen, **kw)
 
     # ------------------------------------------------------------------ loop
     def train(self) -> None:

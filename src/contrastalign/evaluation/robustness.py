@@ -35,6 +35,7 @@ from contrastalign.data.collate import Batch, collate
 from contrastalign.data.dataset import build_dataset
 from contrastalign.data.misalign import Corrupt, NoiseSetting
 from contrastalign.data.source import TemporalLagUnavailable
+from contrastalign.data.workers import worker_context
 from contrastalign.engine import distributed as dist_utils
 from contrastalign.evaluation.breakdown import breakdown_metrics
 from contrastalign.evaluation.metrics import SampleGroundTruth, SamplePredictions, evaluate
@@ -129,6 +130,7 @@ def predict_split(
         sampler=sampler,
         shuffle=False,
         num_workers=num_workers,
+        multiprocessing_context=worker_context(num_workers),
         collate_fn=collate,
         generator=torch.Generator().manual_seed(0),
     )
