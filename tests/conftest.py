@@ -13,7 +13,9 @@ from pathlib import Path
 import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-NUSC_MINI2 = Path(os.environ.get("CONTRASTALIGN_NUSC_MINI2", REPO_ROOT.parent / "shared" / "data" / "nuscenes-mini2"))
+NUSC_MINI2 = Path(
+    os.environ.get("CONTRASTALIGN_NUSC_MINI2", REPO_ROOT.parent / "shared" / "data" / "nuscenes-mini2")
+)
 
 
 @pytest.fixture(scope="session")

@@ -31,4 +31,6 @@ def column_values(path: str | Path, entity: str, column: str) -> list:
 
 
 def rrd_verify(path: str | Path, rerun_bin: str) -> subprocess.CompletedProcess:
-    return subprocess.run([rerun_bin, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [rerun_bin, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120
+    )

@@ -52,7 +52,18 @@ def test_nuscenes_group_composes():
 def test_conf_ships_in_the_wheel(tmp_path):
     """Configs are package data: a built wheel holds them and composes from an unpacked copy."""
     subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(tmp_path), str(REPO)],
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "-w",
+            str(tmp_path),
+            str(REPO),
+        ],
         check=True,
         timeout=300,
     )

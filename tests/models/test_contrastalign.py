@@ -21,9 +21,9 @@ from contrastalign.models.fusion.contrastalign import (
     retrieve,
 )
 from contrastalign.models.fusion.instances import (
+    RoIEmbedding,
     avg_pool_bev,
     conv_splat_instances,
-    RoIEmbedding,
     roi_sample_points,
     sample_roi_features,
     splat_instances,

@@ -99,7 +99,15 @@ class Sample:
         self.points = np.ascontiguousarray(self.points, dtype=np.float32)
         self.images = np.ascontiguousarray(self.images)
         self.cam_names = tuple(self.cam_names)
-        for name in ("intrinsics", "cam2lidar", "lidar2ego", "ego2global", "post_rot", "post_trans", "lidar_aug"):
+        for name in (
+            "intrinsics",
+            "cam2lidar",
+            "lidar2ego",
+            "ego2global",
+            "post_rot",
+            "post_trans",
+            "lidar_aug",
+        ):
             setattr(self, name, np.asarray(getattr(self, name), dtype=np.float64))
         self.cam_timestamps = np.asarray(self.cam_timestamps, dtype=np.int64)
         self.boxes = np.asarray(self.boxes, dtype=np.float64).reshape(-1, 9)
@@ -143,7 +151,15 @@ class Sample:
         self._shape("post_trans", (n_cam, 3))
         self._shape("lidar_aug", (4, 4))
         self._shape("image_valid", (n_cam,))
-        for name in ("intrinsics", "cam2lidar", "lidar2ego", "ego2global", "post_rot", "post_trans", "lidar_aug"):
+        for name in (
+            "intrinsics",
+            "cam2lidar",
+            "lidar2ego",
+            "ego2global",
+            "post_rot",
+            "post_trans",
+            "lidar_aug",
+        ):
             if not np.all(np.isfinite(getattr(self, name))):
                 self._fail(name, "has non-finite entries")
         for i, cam in enumerate(self.cam_names):

@@ -183,7 +183,9 @@ class Trainer:
         gen.manual_seed(int(self.sampler.seed) + 1000 * self.epoch + self.dist.rank)
         kw = dict(self.loader_kwargs)
         kw.setdefault("multiprocessing_context", worker_context(int(kw.get("num_workers", 0))))
-        return torch.utils.data.DataLoader(self.dataset, sampler=self.sampler, drop_last=True, generator=gen, **kw)
+        return torch.utils.data.DataLoader(
+            self.dataset, sampler=self.sampler, drop_last=True, generator=gen, **kw
+        )
 
     # ------------------------------------------------------------------ loop
     def train(self) -> None:

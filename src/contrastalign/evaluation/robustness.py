@@ -136,7 +136,9 @@ def predict_split(
     )
     out: dict[str, dict] = {}
     seen = 0
-    for batch in tqdm(loader, desc=desc, unit="batch", disable=not progress or rk != 0, leave=False, position=1):
+    for batch in tqdm(
+        loader, desc=desc, unit="batch", disable=not progress or rk != 0, leave=False, position=1
+    ):
         dets, aux = predictor(batch.to(device))
         for i, det in enumerate(dets):
             meta = batch.meta[i]

@@ -390,9 +390,7 @@ class ContrastAlignFusion(_InstanceBase):
         gathered, weight, matches = self.retrieval(props_l, props_c, z_l, z_c, v_c)
         gathered = gathered + _graph_anchor(v_c, z_l, z_c)
         values = torch.cat([gathered * weight[..., None], weight[..., None]], -1)
-        fused = self._fuse(
-            [camera_bev, lidar_bev], [(values, props_l.boxes, (weight > 0).to(weight.dtype))]
-        )
+        fused = self._fuse([camera_bev, lidar_bev], [(values, props_l.boxes, (weight > 0).to(weight.dtype))])
         viz["instances"] = self._viz(props_l, props_c, matches, viz.pop("_train", None))
         return FusionOutput(bev=fused, losses=losses, viz=viz)
 
