@@ -454,10 +454,13 @@ def test_config_instantiates_and_runs(option):
 def test_config_defaults_are_bevfusion():
     from contrastalign.config.compose import ConfigError, compose_config
 
-    cfg = compose_config([_group("backbone", "tiny"), _group("view_transform", "depth_lss")])
+    # The paper's sizes are preset=nuscenes (the default demo preset shrinks them).
+    cfg = compose_config(
+        ["preset=nuscenes", _group("backbone", "tiny"), _group("view_transform", "depth_lss")]
+    )
     vt = cfg.view_transform
     assert vt.out_channels == 80 and list(vt.dbound) == [1.0, 60.0, 0.5] and vt.bev_pool == "fast"
     assert vt.depth_loss_weight == 0.0 and list(vt.image_size) == [cfg.image.height, cfg.image.width]
-    assert list(vt.dtransform_channels) == [8, 32, 64] and vt.downsample == 1
+    assert list(vt.dtransform_channels) == [8, 32, 64] and vt.downsample == 2
     with pytest.raises(ConfigError, match="typo"):
         compose_config([_group("backbone", "tiny"), _group("view_transform", "lss"), "view_transform.typo=1"])

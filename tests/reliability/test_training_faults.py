@@ -395,3 +395,31 @@ def test_a_killed_data_worker_ends_the_cli_run_with_its_error(tmp_path):
     # As above: the last checkpoint is from before the failing batch, and intact.
     assert 1 <= load_checkpoint(run_dir / "checkpoints" / "last.pt")["step"] < 4
     assert not (run_dir / "metrics.json").exists()
+
+
+def test_a_connection_lost_mid_batch_reads_as_a_dead_worker():
+    """A worker killed while its batch is in transit resets the socket the main process reads the
+    tensor's file descriptor from; the trainer reports that as torch's dead-worker error."""
+    from contrastalign.engine.trainer import _batches
+
+    class _Loader:
+        def __iter__(self):
+            class _It:
+                _workers = [type("W", (), {"pid": 4242})()]
+                n = 0
+
+                def __next__(self):
+                    self.n += 1
+                    if self.n == 3:
+                        raise ConnectionResetError(104, "Connection reset by peer")
+                    return self.n
+
+            return _It()
+
+    got = []
+    with pytest.raises(
+        RuntimeError, match=r"DataLoader worker \(pid\(s\) 4242\) exited unexpectedly.*ConnectionResetError"
+    ):
+        for b in _batches(_Loader()):
+            got.append(b)
+    assert got == [1, 2]

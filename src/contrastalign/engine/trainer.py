@@ -205,7 +205,7 @@ class Trainer:
                 self.epoch = self.step // self.steps_per_epoch
                 start = self.step % self.steps_per_epoch
                 t_wait = time.perf_counter()
-                for batch in self._loader(start):
+                for batch in _batches(self._loader(start)):
                     self.timer.data += time.perf_counter() - t_wait
                     for h in self.hooks:
                         h.before_step()
@@ -329,3 +329,21 @@ class Trainer:
         random.seed(s)
         np.random.seed(s % (2**32))
         torch.manual_seed(s)
+
+
+def _batches(loader: torch.utils.data.DataLoader):
+    """Iterate ``loader``; a worker that dies while handing over a batch (the main process then
+    sees its socket reset instead of torch's dead-worker RuntimeError) raises that RuntimeError."""
+    it = iter(loader)
+    while True:
+        try:
+            batch = next(it)
+        except StopIteration:
+            return
+        except (ConnectionError, EOFError) as e:
+            pids = ", ".join(str(w.pid) for w in getattr(it, "_workers", []))
+            raise RuntimeError(
+                f"DataLoader worker (pid(s) {pids}) exited unexpectedly: the connection to it broke "
+                f"while a batch was received ({type(e).__name__}: {e})"
+            ) from e
+        yield batch
