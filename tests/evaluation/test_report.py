@@ -9,7 +9,7 @@ import json
 import pytest
 
 from contrastalign.cli.report import main as report_main
-from contrastalign.evaluation.report import find_runs, group_runs
+from contrastalign.evaluation.report import find_runs, group_runs, write_report
 
 
 def _metrics(clean, spatial, temporal):
@@ -74,3 +74,23 @@ def test_report_errors_clearly(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     assert report_main([str(tmp_path / "empty")]) == 1
     assert "no metrics.json" in capsys.readouterr().err
+
+
+def test_operational_overrides_do_not_split_groups_and_curves_mean_their_columns(tmp_path):
+    root = tmp_path / "multirun"
+    m = _metrics(0.50, 0.40, 0.30)
+    m["temporal"] = {f"camera_lag_s{i}": {"mAP": 0.5 - 0.05 * i, "NDS": 0.4} for i in range(1, 6)}
+    m["temporal"]["lidar_lag_s3"] = {"mAP": 0.0, "NDS": 0.0}
+    m["RCE"]["temporal"] = {f"camera_lag_s{i}": 0.1 * i for i in range(1, 6)}
+    m["RCE"]["temporal"].update({"lidar_lag_s3": 1.0, "mean": 0.99})
+    _job(root, 0, ["fusion=concat", "trainer.progress=False", "trainer.threads=1", "seed=0"], m)
+    _job(root, 1, ["fusion=concat", "trainer.progress=True", "seed=1"], m)
+    groups = group_runs(find_runs([root]))
+    assert list(groups) == ["fusion=concat"] and len(groups["fusion=concat"]) == 2
+    md = write_report([root]).read_text()
+    # The camera-lag row's mean RCE is the mean of its five columns (10..50 % -> 30 %), not the
+    # metrics' own mean over every temporal setting (99 %).
+    assert (
+        "| fusion=concat | 50.0 ± 0.0 | 45.0 ± 0.0 | 40.0 ± 0.0 | 35.0 ± 0.0 | 30.0 ± 0.0 | 25.0 ± 0.0 | 30.0 ± 0.0 |"
+        in md
+    )

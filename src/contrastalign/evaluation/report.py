@@ -27,6 +27,18 @@ import numpy as np
 __all__ = ["Run", "find_runs", "group_runs", "write_report"]
 
 SEED_KEYS = ("seed", "data.seed", "eval.seed")
+# Overrides that change how a job runs, not what it measures: they neither split groups nor
+# appear in labels.
+OPERATIONAL_KEYS = (
+    "trainer.progress",
+    "trainer.threads",
+    "trainer.num_workers",
+    "trainer.checkpoint_every",
+    "eval.num_workers",
+    "eval.batch_size",
+    "device",
+    "logger",
+)
 SPATIAL_KEY = "graphbev_code"
 TEMPORAL_KEY = "camera_lag_s3"
 
@@ -41,7 +53,9 @@ class Run:
     def config_key(self) -> tuple[tuple[str, str], ...]:
         return tuple(
             sorted(
-                (k, v) for k, v in self.overrides.items() if k not in SEED_KEYS and not k.startswith("hydra")
+                (k, v)
+                for k, v in self.overrides.items()
+                if k not in SEED_KEYS and not k.startswith(("hydra", "logger.")) and k not in OPERATIONAL_KEYS
             )
         )
 
@@ -124,6 +138,11 @@ class Stat:
         return s
 
 
+def _nanmean(xs: Sequence[float]) -> float:
+    v = [x for x in xs if not math.isnan(x)]
+    return float(np.mean(v)) if v else math.nan
+
+
 def _stat(group: list[Run], path: Sequence[str]) -> Stat:
     return Stat([_get(r.metrics, path) for r in group])
 
@@ -170,7 +189,8 @@ def curves_table(groups: dict[str, list[Run]], kind: str, names: list[str], titl
         rows.append(
             [label, _stat(g, ["clean", "mAP"]).fmt()]
             + [_stat(g, [kind, n, "mAP"]).fmt() for n in names]
-            + [_stat(g, ["RCE", kind, "mean"]).fmt()]
+            # Over the table's own columns (the metrics' "mean" also counts, e.g., the LiDAR lag).
+            + [Stat([_nanmean([_get(r.metrics, ["RCE", kind, n]) for n in names]) for r in g]).fmt()]
         )
     return _table(header, rows)
 
