@@ -1,0 +1,2 @@
+- fusion=lidar_only
+- trainer.progress=False

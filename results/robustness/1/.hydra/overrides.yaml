@@ -1,0 +1,2 @@
+- fusion=concat
+- trainer.progress=False

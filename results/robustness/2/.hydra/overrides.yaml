@@ -1,0 +1,2 @@
+- fusion=graphbev
+- trainer.progress=False

@@ -1,0 +1,2 @@
+- fusion=contrastalign
+- trainer.progress=False
