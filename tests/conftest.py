@@ -3,6 +3,10 @@
 The real nuScenes frames live outside the repository, in ``../shared/data/nuscenes-mini2``
 (relative to the repository root). Tests that need them use the ``nusc_mini2`` fixture, which
 skips with a clear reason when the folder is absent. Never copy those files into the repo.
+
+Hypothesis runs derandomized by default (profile ``repeatable``): the same examples on every run,
+so a CI result does not depend on the draw. ``HYPOTHESIS_PROFILE=explore make test`` draws fresh
+examples (with more of them) to hunt for new counterexamples.
 """
 
 from __future__ import annotations
@@ -11,6 +15,11 @@ import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+settings.register_profile("repeatable", derandomize=True)
+settings.register_profile("explore", derandomize=False, max_examples=300)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "repeatable"))
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 NUSC_MINI2 = Path(

@@ -101,7 +101,9 @@ def primitive_and_ray(draw, kind):
         ]
     )
     az, el = draw(st.floats(-np.pi, np.pi)), draw(st.floats(-1.2, 1.2))
-    dist = np.linalg.norm(half) + draw(st.floats(0.5, 30.0))
+    # Measured from the target, so the target's own offset from the centre is added: the origin
+    # is then at least 0.5 outside the bounding sphere (hypothesis found origins inside the box).
+    dist = np.linalg.norm(half) + np.linalg.norm(target_local) + draw(st.floats(0.5, 30.0))
     direction = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
     origin = target + dist * direction
     return origin, -direction, centre, yaw, half, top
