@@ -1,0 +1,8 @@
+- trainer.autocast=bf16
+- seed=0
+- trainer.threads=1
+- logger=none
+- eval.noise=[clean]
+- eval.max_samples=64
+- data.num_val=64
+- trainer.progress=false

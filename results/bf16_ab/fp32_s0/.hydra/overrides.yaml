@@ -1,0 +1,6 @@
+- trainer.autocast=none
+- seed=0
+- logger=none
+- eval.noise=[clean]
+- eval.max_samples=64
+- data.num_val=64
