@@ -121,3 +121,16 @@ def write_json(path: Path, obj: dict) -> None:
 
 def ms(seconds: float) -> str:
     return f"{seconds * 1e3:8.1f} ms"
+
+
+def proc_kib(file: str, field: str, pid: int | str = "self") -> int | None:
+    """A KiB field of ``/proc/<pid>/<file>`` (``status``: ``VmRSS``, ``VmHWM``; ``smaps_rollup``:
+    ``Pss``), or None where the file or the field is missing (not Linux, the process is gone)."""
+    try:
+        with open(f"/proc/{pid}/{file}", encoding="ascii") as f:
+            for line in f:
+                if line.startswith(field + ":"):
+                    return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
+    return None

@@ -75,7 +75,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import RESULTS, ROOT, finish_context, machine, run_context, write_json  # noqa: E402
+from _common import RESULTS, ROOT, finish_context, machine, proc_kib, run_context, write_json  # noqa: E402
 
 OUT = RESULTS / "memory.json"
 PRESETS = ("demo", "bench")
@@ -96,26 +96,12 @@ CHILD_TIMEOUT_S = 1200
 # ----------------------------------------------------------------------------- /proc readers
 def status_kib(field: str, pid: int | str = "self") -> int | None:
     """A ``/proc/<pid>/status`` field in KiB (``VmRSS``, ``VmHWM``), or None where it is missing."""
-    try:
-        with open(f"/proc/{pid}/status", encoding="ascii") as f:
-            for line in f:
-                if line.startswith(field + ":"):
-                    return int(line.split()[1])
-    except (OSError, ValueError, IndexError):
-        return None
-    return None
+    return proc_kib("status", field, pid)
 
 
 def pss_kib(pid: int | str = "self") -> int | None:
     """Proportional set size of a process in KiB (``/proc/<pid>/smaps_rollup``), or None."""
-    try:
-        with open(f"/proc/{pid}/smaps_rollup", encoding="ascii") as f:
-            for line in f:
-                if line.startswith("Pss:"):
-                    return int(line.split()[1])
-    except (OSError, ValueError, IndexError):
-        return None
-    return None
+    return proc_kib("smaps_rollup", "Pss", pid)
 
 
 def child_pids() -> list[int]:

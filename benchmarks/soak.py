@@ -38,7 +38,10 @@ from pathlib import Path
 
 import torch
 
-from contrastalign.config.compose import compose_config
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import proc_kib  # noqa: E402
+
+from contrastalign.config.compose import compose_config  # noqa: E402
 from contrastalign.data.dataset import build_dataset
 from contrastalign.engine.hooks import CheckpointHook, Hook, LoggingHook
 from contrastalign.engine.optim import build_optimizer, build_scheduler
@@ -56,14 +59,7 @@ QUICK = {"steps": 120, "every": 20}
 # ----------------------------------------------------------------------------- memory
 def rss_kib(pid: int | str = "self") -> int | None:
     """Current resident set size of a process in KiB (``VmRSS``), or None where /proc lacks it."""
-    try:
-        with open(f"/proc/{pid}/status", encoding="ascii") as f:
-            for line in f:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1])
-    except (OSError, ValueError, IndexError):
-        return None
-    return None
+    return proc_kib("status", "VmRSS", pid)
 
 
 def own_rss_kib() -> tuple[int, str]:

@@ -7,12 +7,12 @@ modified."""
 from __future__ import annotations
 
 import json
-import os
 import re
 from pathlib import Path
 
 import numpy as np
 import pytest
+from nusc_copy import copy_nuscenes
 
 from contrastalign.classes import CAMERAS
 from contrastalign.data.nuscenes import (
@@ -28,15 +28,7 @@ TOKEN0 = "ca9a282c9e77460f8360f564131a8af5"
 
 
 def _copy(src: Path, dst: Path) -> Path:
-    (dst / VERSION).mkdir(parents=True)
-    for table in (src / VERSION).glob("*.json"):
-        (dst / VERSION / table.name).write_text(table.read_text())
-    for f in (src / "samples").rglob("*"):
-        if f.is_file():
-            target = dst / f.relative_to(src)
-            target.parent.mkdir(parents=True, exist_ok=True)
-            os.symlink(f, target)
-    return dst
+    return copy_nuscenes(src, dst, VERSION)
 
 
 @pytest.fixture

@@ -10,7 +10,6 @@ sensor files; a file under test is replaced, never edited, so the shared folder 
 from __future__ import annotations
 
 import dataclasses
-import os
 import re
 import warnings
 from pathlib import Path
@@ -19,6 +18,7 @@ import numpy as np
 import pytest
 import torch
 from factories import make_sample
+from nusc_copy import copy_nuscenes
 
 from contrastalign.classes import CAMERAS
 from contrastalign.config.compose import compose_config
@@ -49,16 +49,7 @@ SIZES = [
 
 
 def _mini2_copy(src: Path, dst: Path) -> Path:
-    """Copies of the tables, symlinks to the sensor files."""
-    (dst / VERSION).mkdir(parents=True)
-    for table in (src / VERSION).glob("*.json"):
-        (dst / VERSION / table.name).write_text(table.read_text())
-    for f in (src / "samples").rglob("*"):
-        if f.is_file():
-            target = dst / f.relative_to(src)
-            target.parent.mkdir(parents=True, exist_ok=True)
-            os.symlink(f, target)
-    return dst
+    return copy_nuscenes(src, dst, VERSION)
 
 
 @pytest.fixture

@@ -36,6 +36,18 @@ def _eye_stack(n: int, d: int) -> np.ndarray:
     return np.tile(np.eye(d, dtype=np.float64), (n, 1, 1))
 
 
+# The calibration and augmentation fields, stored as float64 and required finite.
+_FLOAT64_FIELDS = (
+    "intrinsics",
+    "cam2lidar",
+    "lidar2ego",
+    "ego2global",
+    "post_rot",
+    "post_trans",
+    "lidar_aug",
+)
+
+
 @dataclass
 class Sample:
     """One keyframe. Shapes: N points, M boxes, 6 cameras of H x W pixels.
@@ -99,15 +111,7 @@ class Sample:
         self.points = np.ascontiguousarray(self.points, dtype=np.float32)
         self.images = np.ascontiguousarray(self.images)
         self.cam_names = tuple(self.cam_names)
-        for name in (
-            "intrinsics",
-            "cam2lidar",
-            "lidar2ego",
-            "ego2global",
-            "post_rot",
-            "post_trans",
-            "lidar_aug",
-        ):
+        for name in _FLOAT64_FIELDS:
             setattr(self, name, np.asarray(getattr(self, name), dtype=np.float64))
         self.cam_timestamps = np.asarray(self.cam_timestamps, dtype=np.int64)
         self.boxes = np.asarray(self.boxes, dtype=np.float64).reshape(-1, 9)
@@ -151,15 +155,7 @@ class Sample:
         self._shape("post_trans", (n_cam, 3))
         self._shape("lidar_aug", (4, 4))
         self._shape("image_valid", (n_cam,))
-        for name in (
-            "intrinsics",
-            "cam2lidar",
-            "lidar2ego",
-            "ego2global",
-            "post_rot",
-            "post_trans",
-            "lidar_aug",
-        ):
+        for name in _FLOAT64_FIELDS:
             if not np.all(np.isfinite(getattr(self, name))):
                 self._fail(name, "has non-finite entries")
         for i, cam in enumerate(self.cam_names):
