@@ -96,3 +96,32 @@ def test_resume_from_truncated_checkpoint_exits_with_message(tmp_path, tiny_run)
     assert "use the previous checkpoint" in r.stderr
     assert "Traceback" not in r.stderr
     assert [f for f in _files(run_dir) if not f.startswith(".hydra")] in ([], ["train.log"])
+
+
+def test_init_from_a_missing_checkpoint_exits_with_message(tmp_path):
+    missing = tmp_path / "nope.pt"
+    run_dir = tmp_path / "run"
+    r = run_cli(
+        "contrastalign-train",
+        [*FAST, f"trainer.init_from={missing}", f"hydra.run.dir={run_dir}"],
+        timeout=120,
+    )
+    assert r.returncode == 1, describe(r)
+    assert f"contrastalign-train: error: checkpoint {missing} does not exist" in r.stderr, describe(r)
+    assert "Traceback" not in r.stderr
+
+
+def test_init_from_a_finished_run_loads_every_tensor(tmp_path, tiny_run):
+    ckpt = tiny_run[0] / "checkpoints" / "last.pt"
+    run_dir = tmp_path / "run"
+    r = run_cli(
+        "contrastalign-train",
+        [*FAST, "fusion=lidar_only", f"trainer.init_from={ckpt}", f"hydra.run.dir={run_dir}"],
+        timeout=300,
+    )
+    assert r.returncode == 0, describe(r)
+    # A concat checkpoint into a LiDAR-only model: the LiDAR branch and the head load; the
+    # fuser's conv (camera + LiDAR inputs there) keeps its fresh init.
+    line = next(x for x in r.stdout.splitlines() if x.startswith("trainer.init_from="))
+    assert "0 new (none)" in line and "1 of another shape (fusion.fuser.0.weight:" in line, line
+    assert (run_dir / "metrics.json").is_file()

@@ -15,6 +15,7 @@ from ca_run_helpers import TINY
 from contrastalign.config.compose import compose_config
 from contrastalign.engine.checkpoint import (
     CheckpointError,
+    init_model_from,
     load_checkpoint,
     load_model_state,
     rng_state,
@@ -165,3 +166,37 @@ def test_matching_state_loads(concat_model):
     load_model_state(other, concat_model.state_dict(), "same.pt")
     for k, v in concat_model.state_dict().items():
         assert torch.equal(other.state_dict()[k], v)
+
+
+def test_init_from_lidar_only_copies_the_shared_tensors_and_keeps_the_rest_fresh():
+    """trainer.init_from (BEVFusion's load_from): a concat model starts from a LiDAR-only one."""
+    torch.manual_seed(3)
+    lidar = build_detector(compose_config([*TINY, "fusion=lidar_only"]))
+    torch.manual_seed(4)
+    fused = build_detector(compose_config([*TINY, "fusion=concat"]))
+    fresh = {k: v.clone() for k, v in fused.state_dict().items()}
+    src = lidar.state_dict()
+    report = init_model_from(fused, src, "lidar.pt")
+    got = fused.state_dict()
+    # Brute force over every tensor: copied exactly where name and shape agree, else untouched.
+    for k, v in got.items():
+        if k in src and src[k].shape == v.shape:
+            assert torch.equal(v, src[k]), k
+            assert k in report["loaded"]
+        else:
+            assert torch.equal(v, fresh[k]), k
+    assert report["loaded"] and not report["unused"]
+    assert {k.split(".")[0] for k in report["new"]} == {"image_encoder", "view_transform"}
+    # The fuser's first conv gains the camera channels: reported with both shapes, kept fresh.
+    assert len(report["shape_mismatch"]) == 1 and report["shape_mismatch"][0].startswith(
+        "fusion.fuser.0.weight:"
+    )
+    # Some weights did change (the two models were drawn from different seeds).
+    assert any(not torch.equal(got[k], fresh[k]) for k in report["loaded"])
+
+
+def test_init_from_an_unrelated_state_dict_is_refused(concat_model):
+    with pytest.raises(CheckpointError, match=r"trainer.init_from=other.pt: no tensor .* unrelated model"):
+        init_model_from(
+            concat_model, {"w": torch.zeros(3), "fusion.fuser.0.weight": torch.zeros(1)}, "other.pt"
+        )

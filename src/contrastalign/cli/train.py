@@ -78,7 +78,7 @@ def train(
     from contrastalign.data.dataset import build_dataset
     from contrastalign.data.misalign import parse_noise
     from contrastalign.engine import distributed as du
-    from contrastalign.engine.checkpoint import load_checkpoint
+    from contrastalign.engine.checkpoint import init_model_from, load_checkpoint
     from contrastalign.engine.hooks import CheckpointHook, EvalHook, LoggingHook, ProgressHook
     from contrastalign.engine.optim import build_optimizer, build_scheduler
     from contrastalign.engine.run import (
@@ -138,8 +138,24 @@ def train(
             resume_state = load_checkpoint(resume, map_location=info.device)
             check_resumable(resume, resume_state, compat_check)
 
+        init_state = None
+        if cfg.trainer.init_from and not resume:
+            init_state = load_checkpoint(cfg.trainer.init_from, map_location=info.device)["model"]
+
         train_set = build_dataset(cfg, "train")
         model = build_detector(cfg).to(info.device)
+        if init_state is not None:
+            report = init_model_from(model, init_state, str(cfg.trainer.init_from))
+            del init_state
+            if info.is_main:
+                new_modules = ", ".join(sorted({k.split(".", 1)[0] for k in report["new"]})) or "none"
+                mismatch = f" ({'; '.join(report['shape_mismatch'])})" if report["shape_mismatch"] else ""
+                print(
+                    f"trainer.init_from={cfg.trainer.init_from}: {len(report['loaded'])} tensors loaded, "
+                    f"{len(report['new'])} new ({new_modules}) and {len(report['shape_mismatch'])} of another "
+                    f"shape{mismatch} keep their fresh init",
+                    flush=True,
+                )
         optimizer = build_optimizer(model, float(cfg.trainer.lr), float(cfg.trainer.weight_decay))
         scheduler = build_scheduler(
             optimizer,

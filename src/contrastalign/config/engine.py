@@ -28,6 +28,10 @@ class TrainerConfig:
     log_every: int = 10
     # null | "auto" (this run's checkpoints/last.pt if present) | a path to a checkpoint.
     resume: str | None = None
+    # null | a checkpoint whose model weights initialise this run's model before step 0
+    # (BEVFusion's load_from: fusion starts from a LiDAR-only checkpoint). Tensors matching by
+    # name and shape are copied; the rest keep their fresh init. A resume takes precedence.
+    init_from: str | None = None
     progress: bool = True
 
 

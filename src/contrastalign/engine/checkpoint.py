@@ -33,6 +33,7 @@ __all__ = [
     "save_checkpoint",
     "load_checkpoint",
     "load_model_state",
+    "init_model_from",
     "rng_state",
     "set_rng_state",
     "FORMAT_VERSION",
@@ -176,6 +177,36 @@ def load_model_state(model: torch.nn.Module, state_dict: dict[str, torch.Tensor]
             lines.append(f"  shape mismatches: {show(shapes)}")
         raise CheckpointError("\n".join(lines))
     model.load_state_dict(state_dict, strict=True)
+
+
+def init_model_from(
+    model: torch.nn.Module, state_dict: dict[str, torch.Tensor], source: str
+) -> dict[str, list[str]]:
+    """Initialise ``model`` from another model's weights (``trainer.init_from``).
+
+    BEVFusion's recipe: the fused detector starts from a LiDAR-only checkpoint
+    (mmcv ``load_from``, non-strict). Every tensor whose name and shape match is copied;
+    tensors the checkpoint lacks (the camera branch) and tensors whose shape differs (the
+    fuser's first conv, whose input gains the camera channels) keep their fresh
+    initialisation. Nothing matching at all is an error: the file is then from an unrelated
+    model. Returns ``{"loaded", "shape_mismatch", "new", "unused"}`` key lists.
+    """
+    own = model.state_dict()
+    loaded = sorted(k for k in own if k in state_dict and tuple(own[k].shape) == tuple(state_dict[k].shape))
+    mismatch = sorted(
+        f"{k}: checkpoint {tuple(state_dict[k].shape)} vs model {tuple(own[k].shape)}"
+        for k in own
+        if k in state_dict and tuple(own[k].shape) != tuple(state_dict[k].shape)
+    )
+    new = sorted(k for k in own if k not in state_dict)
+    unused = sorted(k for k in state_dict if k not in own)
+    if not loaded:
+        raise CheckpointError(
+            f"trainer.init_from={source}: no tensor of the checkpoint matches this model by name and shape "
+            f"({len(unused)} unused, {len(mismatch)} shape mismatches); it is from an unrelated model"
+        )
+    model.load_state_dict({k: state_dict[k] for k in loaded}, strict=False)
+    return {"loaded": loaded, "shape_mismatch": mismatch, "new": new, "unused": unused}
 
 
 def rng_state() -> dict[str, Any]:
