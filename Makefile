@@ -10,6 +10,14 @@ PIP := $(PY) -m pip
 TORCH_PIN := torch==2.13.0
 NAME ?= robustness
 DEMO_ARGS ?=
+# make sweep: stage 1, the LiDAR-only model (sweeps/lidar_pretrain.yaml) under $(PRETRAIN_DIR),
+# shared by every sweep and skipped when its checkpoint exists (delete it after changing the
+# bench preset); stage 2, sweeps/$(NAME).yaml from that checkpoint, under $(SWEEP_DIR).
+# ARGS go to stage 2, e.g. ARGS='hydra/launcher=joblib hydra.launcher.n_jobs=2'.
+PRETRAIN_DIR ?= multirun/lidar_pretrain
+SWEEP_DIR ?= multirun/$(NAME)
+ARGS ?=
+PRETRAIN_CKPT := $(PRETRAIN_DIR)/0/checkpoints/last.pt
 
 .PHONY: install test test-slow demo lint parity bench sweep report clean
 
@@ -43,7 +51,10 @@ bench: install
 	$(PY) benchmarks/run_all.py
 
 sweep: install
-	$(VENV)/bin/contrastalign-train -cd sweeps -cn $(NAME)
+	@test -f sweeps/$(NAME).yaml || { echo "make sweep: no sweep named '$(NAME)'; choose one of: $$(ls sweeps | sed 's/\.yaml$$//' | grep -v lidar_pretrain | tr '\n' ' ')" >&2; exit 2; }
+	@if [ -f $(PRETRAIN_CKPT) ]; then echo "stage 1: reusing $(PRETRAIN_CKPT)"; else \
+		$(VENV)/bin/contrastalign-train -cd sweeps -cn lidar_pretrain hydra.sweep.dir=$(PRETRAIN_DIR); fi
+	$(VENV)/bin/contrastalign-train -cd sweeps -cn $(NAME) trainer.init_from=$(PRETRAIN_CKPT) hydra.sweep.dir=$(SWEEP_DIR) $(ARGS)
 
 clean:
 	rm -rf $(VENV) .venv-devkit build dist src/*.egg-info .pytest_cache .hypothesis

@@ -1,5 +1,8 @@
 # The paper's Table 7: the IoU threshold tau for positive pairs, with K = 8.
-#   contrastalign-train -cd sweeps -cn tau
+# Stage 2 of BEVFusion's recipe: every model of the sweep starts from the stage-1 LiDAR-only
+# checkpoint of sweeps/lidar_pretrain.yaml:
+#   make sweep NAME=tau   (both stages), or by hand:
+#   contrastalign-train -cd sweeps -cn tau trainer.init_from=PRETRAIN/0/checkpoints/last.pt
 defaults:
   - config
   - override preset: bench
@@ -9,6 +12,9 @@ defaults:
 k: 8
 eval:
   noise: [clean, "spatial:graphbev_code"]
+
+trainer:
+  init_from: LIDAR_PRETRAIN_CHECKPOINT  # a placeholder: the run stops and asks for the path
 
 hydra:
   mode: MULTIRUN

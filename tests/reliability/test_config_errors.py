@@ -10,6 +10,7 @@ composed config actually reads.
 
 from __future__ import annotations
 
+import subprocess
 import warnings
 from importlib.resources import files
 from pathlib import Path
@@ -70,6 +71,32 @@ def test_sweep_config_errors_exit_nonzero_and_write_nothing(tmp_path, args, name
     assert "Traceback" not in r.stderr, describe(r)
     assert "train step" not in r.stdout + r.stderr, "a job started"
     assert _not_hydras(tmp_path) == [], "a config error must not create run outputs"
+
+
+@pytest.mark.parametrize("name", ["robustness", "modules", "tau", "k", "seeds"])
+def test_stage_two_sweep_without_its_lidar_checkpoint_fails_with_the_recipe(tmp_path, name):
+    """The bench sweeps set trainer.init_from: ??? (BEVFusion's two stages): forgetting the
+    stage-1 checkpoint fails before training and says how to make one."""
+    sweep_dir = tmp_path / "multirun"
+    r = run_cli(
+        "contrastalign-train",
+        ["-cd", str(SWEEPS), "-cn", name, *CHEAP, f"hydra.sweep.dir={sweep_dir}"],
+        cwd=tmp_path,
+        timeout=120,
+    )
+    assert r.returncode == 1, describe(r)
+    assert "needs trainer.init_from=PATH" in r.stderr and "-cn lidar_pretrain" in r.stderr, describe(r)
+    assert "Traceback" not in r.stderr, describe(r)
+    assert "train step" not in r.stdout + r.stderr, "a job started"
+    assert _not_hydras(tmp_path) == [], "nothing but Hydra's own files may be written"
+
+
+def test_make_sweep_rejects_an_unknown_name():
+    r = subprocess.run(
+        ["make", "-s", "-o", "install", "sweep", "NAME=robustnes"], cwd=REPO, capture_output=True, text=True
+    )
+    assert r.returncode == 2, r.stderr
+    assert "no sweep named 'robustnes'; choose one of: k modules robustness seeds tau" in r.stderr, r.stderr
 
 
 FUSIONS = sorted(

@@ -26,6 +26,9 @@ from contrastalign.config import register_configs
 
 register_configs()
 
+# The placeholder of trainer.init_from in the stage-2 sweeps (sweeps/*.yaml).
+INIT_FROM_REQUIRED = "LIDAR_PRETRAIN_CHECKPOINT"
+
 
 def launcher_threads(n_jobs: int | None, cores: int | None = None) -> int:
     """Torch threads for one job of a parallel local launcher (joblib) running ``n_jobs`` jobs:
@@ -107,6 +110,15 @@ def train(
         task_overrides = list(hc.overrides.task) if task_overrides is None else task_overrides
     out = Path(out_dir)
     task_overrides = list(task_overrides)
+    if cfg.trainer.init_from == INIT_FROM_REQUIRED:
+        # The bench sweeps are stage 2 of BEVFusion's recipe and leave this placeholder (a YAML
+        # ``???`` would not do: OmegaConf merges it as "keep the value below", here null).
+        raise ValueError(
+            "this sweep starts every model from a LiDAR-only checkpoint and needs trainer.init_from=PATH: "
+            "train one with `contrastalign-train -cd sweeps -cn lidar_pretrain hydra.sweep.dir=DIR` and pass "
+            "trainer.init_from=DIR/0/checkpoints/last.pt (`make sweep NAME=...` runs both stages), "
+            "or pass trainer.init_from=null to train from scratch"
+        )
     check_knobs(cfg, task_overrides)
     settings = [parse_noise(s, seed=int(cfg.eval.seed)) for s in cfg.eval.noise]
     threads = int(cfg.trainer.threads) or launcher_threads(_launcher_n_jobs())
