@@ -94,3 +94,21 @@ def test_operational_overrides_do_not_split_groups_and_curves_mean_their_columns
         "| fusion=concat | 50.0 ± 0.0 | 45.0 ± 0.0 | 40.0 ± 0.0 | 35.0 ± 0.0 | 30.0 ± 0.0 | 25.0 ± 0.0 | 30.0 ± 0.0 |"
         in md
     )
+
+
+def test_overrides_common_to_every_run_leave_the_labels(tmp_path):
+    """A stage-2 sweep: every job carries the same trainer.init_from; labels name only what
+    differs, and the report states the common override once."""
+    root = tmp_path / "multirun"
+    init = "trainer.init_from=/runs/lidar_pretrain/0/checkpoints/last.pt"
+    _job(root, 0, ["fusion=concat", init], _metrics(0.50, 0.40, 0.30))
+    _job(root, 1, ["fusion=contrastalign", init], _metrics(0.55, 0.53, 0.50))
+    groups = group_runs(find_runs([root]))
+    assert sorted(groups) == ["fusion=concat", "fusion=contrastalign"]
+    md = write_report([root]).read_text()
+    assert f"Common to every run, and left out of the labels: `{init}`." in md
+    assert "| fusion=concat | 1 | 50.0 | 40.0 | 30.0 |" in md
+    # One configuration alone keeps its full label.
+    solo = tmp_path / "solo"
+    _job(solo, 0, ["fusion=concat", init], _metrics(0.50, 0.40, 0.30))
+    assert list(group_runs(find_runs([solo]))) == [f"fusion=concat {init}"]

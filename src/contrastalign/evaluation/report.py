@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Run", "find_runs", "group_runs", "write_report"]
+__all__ = ["Run", "common_overrides", "find_runs", "group_runs", "write_report"]
 
 SEED_KEYS = ("seed", "data.seed", "eval.seed")
 # Overrides that change how a job runs, not what it measures: they neither split groups nor
@@ -98,11 +98,28 @@ def find_runs(dirs: Iterable[str | Path]) -> list[Run]:
     return runs
 
 
+def common_overrides(runs: Sequence[Run]) -> tuple[tuple[str, str], ...]:
+    """The (key, value) overrides every configuration shares, e.g. a stage-2 sweep's
+    ``trainer.init_from``; empty with fewer than two configurations."""
+    keys = {r.config_key for r in runs}
+    if len(keys) < 2:
+        return ()
+    return tuple(sorted(set.intersection(*(set(k) for k in keys))))
+
+
 def group_runs(runs: Sequence[Run]) -> dict[str, list[Run]]:
+    """Runs grouped by configuration (every override but seeds and operational ones), labelled
+    by what tells the configurations apart: overrides common to all are left out of labels."""
     groups: dict[tuple, list[Run]] = defaultdict(list)
     for r in runs:
         groups[r.config_key].append(r)
-    return {g[0].label: g for g in groups.values()}
+    common = set(common_overrides(runs))
+
+    def label(key: tuple[tuple[str, str], ...]) -> str:
+        own = [f"{k}={v}" for k, v in key if (k, v) not in common]
+        return " ".join(own) if own else "(defaults)"
+
+    return {label(k): g for k, g in groups.items()}
 
 
 # ----------------------------------------------------------------------------- values
@@ -315,7 +332,14 @@ def write_report(dirs: Sequence[str | Path], out_dir: str | Path | None = None) 
     parts = [
         "# Report",
         f"{len(runs)} runs in {len(groups)} configurations, from: {', '.join(map(str, dirs))}. "
-        "Numbers are percent; mean ± std over runs that differ only in their seeds.",
+        "Numbers are percent; mean ± std over runs that differ only in their seeds."
+        + (
+            " Common to every run, and left out of the labels: "
+            + ", ".join(f"`{k}={v}`" for k, v in common_overrides(runs))
+            + "."
+            if common_overrides(runs)
+            else ""
+        ),
         "## Noisy misalignment (paper Table 2)",
         table2(groups),
         "## mAP by spatial severity (dong2023)",
