@@ -1,0 +1,10 @@
+- preset=bench
+- fusion=lidar_only
+- data.seed=100
+- data.world.lidar_beams=16
+- data.world.lidar_range_dropout=0.6
+- data.world.class_frequency_power=0
+- eval.noise=[clean,"spatial:graphbev_code"]
+- trainer.init_from=/work/runs/tune_uniform16/0/checkpoints/last.pt
+- trainer.progress=false
+- trainer.threads=1

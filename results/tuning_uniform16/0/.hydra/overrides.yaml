@@ -1,0 +1,8 @@
+- preset=bench
+- fusion=lidar_only
+- data.seed=100
+- data.world.lidar_beams=16
+- data.world.lidar_range_dropout=0.6
+- data.world.class_frequency_power=0
+- eval.noise=[clean,"spatial:graphbev_code"]
+- trainer.progress=False
