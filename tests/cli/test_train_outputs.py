@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import rerun.chunk as rc
 import torch
-from ca_run_helpers import TINY, TRAINED_ARGS, TRAINED_STEPS, bin_path
+from ca_run_helpers import TINY, TRAINED_ARGS, TRAINED_EVERY, TRAINED_STEPS, bin_path
 from rrd_utils import column_values, entity_components, rrd_verify
 
 from contrastalign.classes import CAMERAS, CLASSES
@@ -22,7 +22,8 @@ from contrastalign.engine.checkpoint import load_checkpoint
 from contrastalign.models.detector import build_detector
 
 BEV_MAPS = ("camera", "lidar", "fused", "heatmap")
-STEPS = TRAINED_STEPS  # evaluation and checkpoints every 10 steps
+STEPS = TRAINED_STEPS
+EVALS = list(range(TRAINED_EVERY, STEPS + 1, TRAINED_EVERY))  # evaluation and checkpoint steps
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +46,7 @@ def test_output_layout(tiny_run):
     best = load_checkpoint(run / "checkpoints" / "best.pt")
     assert last["step"] == STEPS
     history = last["hooks"]["EvalHook"]["history"]
-    assert [s for s, _ in history] == [10, 20]
+    assert [s for s, _ in history] == EVALS
     # best.pt is the step with the highest validation mAP (the first one on ties).
     maps = [m["mAP"] for _, m in history]
     assert best["step"] == history[maps.index(max(maps))][0]
@@ -95,7 +96,7 @@ def test_tensorboard_scalars_and_hparams(tiny_run, loss_names):
     lrs = [e.value for e in acc.Scalars("train/lr")]
     assert all(0 < v <= 3e-3 * (1 + 1e-6) for v in lrs)  # below max lr (events store float32)
     assert all(e.value > 0 for e in acc.Scalars("train/samples_per_s"))
-    assert [e.step for e in acc.Scalars("val/mAP")] == [10, 20]
+    assert [e.step for e in acc.Scalars("val/mAP")] == EVALS
     assert {f"bev/{b}" for b in BEV_MAPS} <= set(acc.Tags()["images"])
 
     content = acc.PluginTagToContent("hparams")
@@ -142,7 +143,7 @@ def test_rerun_recording(tiny_run, loss_names):
     for name in [*loss_names, "loss", "lr"]:
         assert "Scalars:scalars" in ents[f"/train/{name}"]
         assert sorted(_timeline(path, f"/train/{name}", "step")) == list(range(1, STEPS + 1))
-    assert sorted(_timeline(path, "/val/mAP", "step")) == [10, 20]
+    assert sorted(_timeline(path, "/val/mAP", "step")) == EVALS
     metrics = json.loads((tiny_run[0] / "metrics.json").read_text())
     for key in ("mAP", "NDS"):
         (value,) = column_values(path, f"/eval/{key}", "Scalars:scalars")

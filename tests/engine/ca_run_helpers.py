@@ -66,16 +66,19 @@ def describe(r: subprocess.CompletedProcess) -> str:
     return f"exit {r.returncode}\n--- stdout ---\n{r.stdout[-4000:]}\n--- stderr ---\n{r.stderr[-4000:]}"
 
 
-# The shared trained run (``trained_run``): 20 steps at 3x the paper's max lr, checkpoints and
-# evaluations every 10. Fewer steps leave every metric at its floor (mAP 0, TP errors 1), and
-# then comparing two evaluations would prove nothing (``assert_informative`` checks).
-TRAINED_STEPS = 20
+# The shared trained run (``trained_run``): 40 steps at 3x the paper's max lr, checkpoints and
+# evaluations every 20. Fewer steps can leave every metric at its floor (mAP 0, TP errors 1), and
+# then comparing two evaluations would prove nothing (``assert_informative`` checks). 20 steps
+# were enough on an AVX-512 machine and not on an AVX2 one (other float rounding, other model):
+# 40 left the floor on both.
+TRAINED_STEPS = 40
+TRAINED_EVERY = 20
 TRAINED_ARGS = [
     *TINY,
     f"trainer.max_steps={TRAINED_STEPS}",
     "trainer.lr=0.003",
-    "trainer.checkpoint_every=10",
-    "trainer.eval_every=10",
+    f"trainer.checkpoint_every={TRAINED_EVERY}",
+    f"trainer.eval_every={TRAINED_EVERY}",
     "trainer.eval_samples=4",
     "logger.rerun_frames=2",
     "eval.noise=[clean,spatial:dong2023:3]",
