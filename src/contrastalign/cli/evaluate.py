@@ -37,20 +37,13 @@ def parse_args(argv: list[str]):
     return own, overrides
 
 
-def evaluate_checkpoint(
-    checkpoint: str, overrides: list[str], out: str | None = None, split: str = "val"
-) -> dict:
-    import torch
-
-    from contrastalign.data.misalign import noise_from_config, parse_noise
-    from contrastalign.engine import distributed as du
-    from contrastalign.engine.checkpoint import CheckpointError, load_checkpoint, load_model_state
+def checkpoint_config(state: dict, checkpoint: str, overrides: list[str], prog: str = "contrastalign-eval"):
+    """The config to evaluate a loaded checkpoint with: its training overrides (less noise, eval
+    and resume ones) plus ``overrides``. Overrides that change the model raise ``CheckpointError``;
+    where today's defaults compose another model, the checkpoint's stored model sections win."""
+    from contrastalign.engine.checkpoint import CheckpointError
     from contrastalign.engine.run import adopt_sections, model_config_diff
-    from contrastalign.evaluation.robustness import run_robustness, write_metrics
-    from contrastalign.evaluation.table import format_metrics_table
-    from contrastalign.models.detector import build_detector
 
-    state = load_checkpoint(checkpoint)
     saved = state.get("config", "")
     base = [o for o in state.get("overrides", []) if not o.startswith(("noise", "eval.", "trainer.resume"))]
     trained_cfg = compose_config(base)
@@ -66,11 +59,28 @@ def evaluate_checkpoint(
         # The training overrides compose to another model today (a default changed since, e.g.
         # view_transform): the checkpoint's own resolved config says what it was trained as.
         print(
-            f"contrastalign-eval: warning: with today's defaults the training overrides of {checkpoint} "
+            f"{prog}: warning: with today's defaults the training overrides of {checkpoint} "
             f"compose a different model ({', '.join(drift)}); using the checkpoint's stored values",
             file=sys.stderr,
         )
         cfg = adopt_sections(cfg, saved)
+    return cfg
+
+
+def evaluate_checkpoint(
+    checkpoint: str, overrides: list[str], out: str | None = None, split: str = "val"
+) -> dict:
+    import torch
+
+    from contrastalign.data.misalign import noise_from_config, parse_noise
+    from contrastalign.engine import distributed as du
+    from contrastalign.engine.checkpoint import load_checkpoint, load_model_state
+    from contrastalign.evaluation.robustness import run_robustness, write_metrics
+    from contrastalign.evaluation.table import format_metrics_table
+    from contrastalign.models.detector import build_detector
+
+    state = load_checkpoint(checkpoint)
+    cfg = checkpoint_config(state, checkpoint, overrides)
     info = du.init_distributed(str(cfg.device))
     finished = False
     try:

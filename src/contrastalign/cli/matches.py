@@ -1,0 +1,122 @@
+"""``contrastalign-matches``: what a ContrastAlign checkpoint's retrieval does under each noise setting.
+
+    contrastalign-matches checkpoint=RUN/checkpoints/last.pt
+    contrastalign-matches checkpoint=PATH 'eval.noise=[clean,spatial:graphbev_code,temporal:3]' out=m.json
+
+Runs the checkpoint over the split (default val) once per setting of ``eval.noise`` (default:
+clean, ``spatial:graphbev_code`` and ``temporal:3``, the issue's two target settings) and prints,
+per setting, the statistics of ``evaluation/matches.py``: proposal recall of each branch, how
+many LiDAR proposals found a camera match, how far away, whether it was simply the nearest
+camera proposal, and whether it lies on the same object. ``checkpoint``, ``out`` (default:
+``<run dir>/eval/matches.json``), ``split`` and ``radius`` (metres, default 2) are this tool's
+arguments; every other argument is a Hydra override, as for ``contrastalign-eval``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from contrastalign.config.compose import ConfigError
+
+OWN_ARGS = {"checkpoint": None, "out": None, "split": "val", "radius": "2.0"}
+DEFAULT_NOISE = ["clean", "spatial:graphbev_code", "temporal:3"]
+PROG = "contrastalign-matches"
+
+
+def parse_args(argv: list[str]):
+    own, overrides = dict(OWN_ARGS), []
+    for a in argv:
+        key = a.split("=", 1)[0]
+        if "=" in a and key in OWN_ARGS:
+            own[key] = a.split("=", 1)[1]
+        else:
+            overrides.append(a)
+    return own, overrides
+
+
+def match_statistics(
+    checkpoint: str, overrides: list[str], out: str | None = None, split: str = "val", radius: float = 2.0
+) -> dict[str, dict]:
+    """Setting name -> ``evaluation.matches.summarize`` dict; also written to ``out`` as JSON."""
+    import torch
+
+    from contrastalign.cli.evaluate import checkpoint_config
+    from contrastalign.data.dataset import build_dataset
+    from contrastalign.data.misalign import Corrupt, parse_noise
+    from contrastalign.engine.checkpoint import CheckpointError, load_checkpoint, load_model_state
+    from contrastalign.evaluation.matches import sample_match_counts, summarize
+    from contrastalign.evaluation.robustness import predict_split
+    from contrastalign.models.detector import build_detector
+
+    state = load_checkpoint(checkpoint)
+    if not any(o.split("=", 1)[0] == "eval.noise" for o in overrides):
+        overrides = [*overrides, "eval.noise=[" + ",".join(DEFAULT_NOISE) + "]"]
+    cfg = checkpoint_config(state, checkpoint, overrides, prog=PROG)
+    if not str(cfg.fusion.get("_target_", "")).endswith("ContrastAlignFusion"):
+        raise CheckpointError(
+            f"{checkpoint} is a fusion={cfg.fusion._target_.rsplit('.', 1)[-1]} model; "
+            "contrastalign-matches reads ContrastAlign's instance matches (fusion=contrastalign)"
+        )
+    torch.manual_seed(int(cfg.seed))
+    model = build_detector(cfg)
+    load_model_state(model, state["model"], str(checkpoint))
+    model.eval()
+    stats: dict[str, dict] = {}
+    for spec in cfg.eval.noise:
+        setting = parse_noise(str(spec), seed=int(cfg.eval.seed))
+        counts: list[dict] = []
+
+        def predictor(batch, counts=counts):
+            dets, aux = model(batch)
+            for entry, gt in zip(aux["viz"]["instances"], batch.gt_boxes, strict=True):
+                counts.append(sample_match_counts(entry, gt.numpy(), radius))
+            return dets, aux
+
+        corruption = None if setting.kind == "clean" else Corrupt(setting)
+        dataset = build_dataset(cfg, split, train=False, corruption=corruption)
+        with torch.no_grad():
+            predict_split(
+                predictor,
+                dataset,
+                torch.device("cpu"),
+                batch_size=int(cfg.eval.batch_size),
+                num_workers=int(cfg.eval.num_workers),
+                max_samples=cfg.eval.max_samples,
+                progress=sys.stderr.isatty(),
+                desc=setting.name,
+            )
+        stats["clean" if setting.kind == "clean" else f"{setting.kind}/{setting.name}"] = summarize(counts)
+    out_path = Path(out) if out else Path(checkpoint).resolve().parent.parent / "eval" / "matches.json"
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    out_path.write_text(
+        json.dumps({"checkpoint": str(checkpoint), "radius_m": radius, "settings": stats}, indent=2)
+    )
+    return stats
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if any(a in ("-h", "--help") for a in argv):
+        print(__doc__)
+        return 0
+    own, overrides = parse_args(argv)
+    if not own["checkpoint"]:
+        print(f"{PROG}: checkpoint=PATH is required (see --help)", file=sys.stderr)
+        return 2
+    from contrastalign.engine.checkpoint import CheckpointError
+    from contrastalign.evaluation.matches import format_match_table
+
+    try:
+        radius = float(own["radius"])
+        stats = match_statistics(own["checkpoint"], overrides, own["out"], own["split"], radius)
+    except (ConfigError, CheckpointError, OSError, ValueError) as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return 1
+    print(format_match_table(stats))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

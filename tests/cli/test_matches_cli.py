@@ -1,0 +1,44 @@
+"""``contrastalign-matches`` on a trained tiny ContrastAlign run: one row per setting, the JSON
+beside the checkpoint, statistics within their ranges, the counts equal to the val samples; a
+model of another fusion and a missing argument are refused clearly."""
+
+from __future__ import annotations
+
+import json
+import math
+
+from ca_run_helpers import describe, run_cli, trained_run
+
+EVAL = ["eval.max_samples=4", "eval.batch_size=2", "eval.num_workers=0", "trainer.threads=1"]
+
+
+def test_statistics_of_a_trained_contrastalign_run(tmp_path_factory):
+    run, _ = trained_run(tmp_path_factory.getbasetemp() / "ca_trained", ("fusion=contrastalign",))
+    ckpt = run / "checkpoints" / "last.pt"
+    r = run_cli("contrastalign-matches", [f"checkpoint={ckpt}", *EVAL])
+    assert r.returncode == 0, describe(r)
+    rows = [line for line in r.stdout.splitlines() if line.startswith("| ") and "setting" not in line]
+    assert [row.split("|")[1].strip() for row in rows] == [
+        "clean",
+        "spatial/graphbev_code",
+        "temporal/camera_lag_s3",
+    ]
+    out = json.loads((run / "eval" / "matches.json").read_text())
+    assert out["radius_m"] == 2.0
+    for name, s in out["settings"].items():
+        assert s["samples"] == 4, name
+        assert 0 < s["lidar_proposals"] <= 200, name  # fusion.num_proposals
+        for key in ("lidar_recall", "camera_recall", "matched", "match_is_nearest", "same_object"):
+            assert math.isnan(s[key]) or 0 <= s[key] <= 1, (name, key)
+        if s["matched"] > 0:
+            assert 0.3 <= s["similarity"] <= 1.0, name  # fusion.match_threshold: 0.3
+
+
+def test_other_fusions_and_missing_arguments_are_refused(tiny_run):
+    ckpt = tiny_run[0] / "checkpoints" / "last.pt"  # fusion=concat
+    r = run_cli("contrastalign-matches", [f"checkpoint={ckpt}", *EVAL])
+    assert r.returncode == 1 and "ConcatFusion" in r.stderr and "fusion=contrastalign" in r.stderr, describe(
+        r
+    )
+    r = run_cli("contrastalign-matches", [])
+    assert r.returncode == 2 and "checkpoint=PATH is required" in r.stderr, describe(r)
