@@ -42,3 +42,23 @@ def test_other_fusions_and_missing_arguments_are_refused(tiny_run):
     )
     r = run_cli("contrastalign-matches", [])
     assert r.returncode == 2 and "checkpoint=PATH is required" in r.stderr, describe(r)
+
+
+def test_the_retrieval_threshold_is_an_inference_override(tmp_path_factory, tmp_path):
+    # fusion.match_threshold changes no weight: contrastalign-eval and contrastalign-matches take
+    # it; above 1 (cosine similarity's maximum) nothing can match. Weight-changing keys stay refused.
+    run, _ = trained_run(tmp_path_factory.getbasetemp() / "ca_trained", ("fusion=contrastalign",))
+    ckpt = run / "checkpoints" / "last.pt"
+    out = tmp_path / "m.json"
+    r = run_cli(
+        "contrastalign-matches",
+        [f"checkpoint={ckpt}", *EVAL, "fusion.match_threshold=1.01", "eval.noise=[clean]", f"out={out}"],
+    )
+    assert r.returncode == 0, describe(r)
+    assert json.loads(out.read_text())["settings"]["clean"]["matched"] == 0
+    r = run_cli(
+        "contrastalign-eval", [f"checkpoint={ckpt}", *EVAL, "fusion.match_threshold=0.9", f"out={out}"]
+    )
+    assert r.returncode == 0, describe(r)
+    r = run_cli("contrastalign-eval", [f"checkpoint={ckpt}", *EVAL, "fusion.k=3", f"out={out}"])
+    assert r.returncode == 1 and "fusion.k" in r.stderr, describe(r)

@@ -40,21 +40,23 @@ def parse_args(argv: list[str]):
 def checkpoint_config(state: dict, checkpoint: str, overrides: list[str], prog: str = "contrastalign-eval"):
     """The config to evaluate a loaded checkpoint with: its training overrides (less noise, eval
     and resume ones) plus ``overrides``. Overrides that change the model raise ``CheckpointError``;
-    where today's defaults compose another model, the checkpoint's stored model sections win."""
+    where today's defaults compose another model, the checkpoint's stored model sections win.
+    The inference-only keys (``engine.run.INFERENCE_KEYS``, e.g. ``fusion.match_threshold``) may
+    be overridden."""
     from contrastalign.engine.checkpoint import CheckpointError
-    from contrastalign.engine.run import adopt_sections, model_config_diff
+    from contrastalign.engine.run import INFERENCE_KEYS, adopt_sections, model_config_diff
 
     saved = state.get("config", "")
     base = [o for o in state.get("overrides", []) if not o.startswith(("noise", "eval.", "trainer.resume"))]
     trained_cfg = compose_config(base)
     cfg = compose_config(base + overrides)
-    diff = model_config_diff(OmegaConf.to_yaml(trained_cfg, resolve=True), cfg)
+    diff = model_config_diff(OmegaConf.to_yaml(trained_cfg, resolve=True), cfg, ignore=INFERENCE_KEYS)
     if diff:
         raise CheckpointError(
             f"overrides change the model that {checkpoint} was trained as: {', '.join(diff)}; "
             "evaluate with the training config (data and noise overrides are fine)"
         )
-    drift = model_config_diff(saved, cfg)
+    drift = model_config_diff(saved, cfg, ignore=INFERENCE_KEYS)
     if drift:
         # The training overrides compose to another model today (a default changed since, e.g.
         # view_transform): the checkpoint's own resolved config says what it was trained as.
@@ -63,7 +65,12 @@ def checkpoint_config(state: dict, checkpoint: str, overrides: list[str], prog: 
             f"compose a different model ({', '.join(drift)}); using the checkpoint's stored values",
             file=sys.stderr,
         )
+        inference = {
+            k: OmegaConf.select(cfg, k) for k in INFERENCE_KEYS if OmegaConf.select(cfg, k) is not None
+        }
         cfg = adopt_sections(cfg, saved)
+        for key, value in inference.items():
+            OmegaConf.update(cfg, key, value)
     return cfg
 
 

@@ -22,6 +22,7 @@ __all__ = [
     "seed_everything",
     "check_output_dir",
     "model_config_diff",
+    "INFERENCE_KEYS",
     "resume_config_diff",
     "adopt_sections",
     "MODEL_SECTIONS",
@@ -36,6 +37,9 @@ KNOBS = ("tau", "k", "temperature")
 # on their own: a part that reads one interpolates it, so its value shows up in that part's
 # section, and a knob the fusion ignores (``k`` for concat) does not change the model.
 MODEL_SECTIONS = ("backbone", "view_transform", "lidar", "fusion", "head", "grid", "image")
+# Model keys that leave the weights alone and act at inference only: an evaluation may change
+# them (ContrastAlign's retrieval threshold, the recording's score filter).
+INFERENCE_KEYS = ("fusion.match_threshold", "fusion.viz_score_threshold")
 # Keys that fix the optimisation trajectory. A resume restores the optimiser and the scheduler
 # from the checkpoint, so a changed lr or schedule would be silently ignored, a changed
 # max_steps would break the one-cycle schedule part-way, and a changed batch size or seed would
@@ -130,9 +134,12 @@ def _section(container: dict, dotted: str) -> dict:
     return _flatten(node, f"{dotted}.") if isinstance(node, dict) else {dotted: node}
 
 
-def model_config_diff(saved_yaml: str, cfg: DictConfig, sections=MODEL_SECTIONS) -> list[str]:
+def model_config_diff(
+    saved_yaml: str, cfg: DictConfig, sections=MODEL_SECTIONS, ignore: tuple[str, ...] = ()
+) -> list[str]:
     """``"key (checkpoint value -> this value)"`` for each dotted key under ``sections`` (top-level
-    or dotted names) whose value differs between a checkpoint's resolved config and ``cfg``."""
+    or dotted names), other than those in ``ignore``, whose value differs between a checkpoint's
+    resolved config and ``cfg``."""
     if not saved_yaml:
         return []
     saved = OmegaConf.to_container(OmegaConf.create(saved_yaml), resolve=False)
@@ -141,7 +148,7 @@ def model_config_diff(saved_yaml: str, cfg: DictConfig, sections=MODEL_SECTIONS)
     for sec in sections:
         a, b = _section(saved, sec), _section(now, sec)
         for key in sorted(set(a) | set(b)):
-            if a.get(key) != b.get(key):
+            if key not in ignore and a.get(key) != b.get(key):
                 diff.append(f"{key} ({a.get(key)!r} -> {b.get(key)!r})")
     return diff
 
