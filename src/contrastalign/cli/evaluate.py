@@ -7,7 +7,8 @@
 
 ``checkpoint``, ``out`` (default: ``<run dir>/eval/metrics.json``) and ``split`` (default val) are
 this tool's arguments; every other argument is a Hydra override, applied on top of the overrides
-the checkpoint was trained with. Overrides that would change the model are refused. Where the
+the checkpoint was trained with. Overrides that would change the model are refused,
+except the inference-only ``fusion.match_threshold`` and ``fusion.viz_score_threshold``. Where the
 training overrides compose another model today (a default changed since training), the model
 sections stored in the checkpoint are used, with a warning. A single ``noise=...`` group
 override evaluates clean plus that setting; otherwise ``eval.noise`` is used.
