@@ -146,3 +146,36 @@ def test_unavailable_temporal_lag_is_skipped_with_reason():
 def test_rce_definition():
     assert rce(0.5, 0.4) == pytest.approx(0.2)
     assert math.isnan(rce(0.0, 0.0))
+
+
+def test_first_sample_selects_a_slice_and_is_checked():
+    # eval.first_sample=2 with max_samples=3: exactly samples s2, s3, s4 are predicted.
+    src = FakeSource()
+    inner = JitterPredictor(src)
+    seen = []
+
+    def predictor(batch):
+        seen.extend(m["token"] for m in batch.meta)
+        return inner(batch)
+
+    cfg = _cfg()
+    cfg.eval.max_samples, cfg.eval.first_sample = 3, 2
+    metrics = run_robustness(
+        predictor,
+        cfg,
+        [parse_noise("clean")],
+        torch.device("cpu"),
+        progress=False,
+        dataset_fn=lambda corruption: DetectionDataset(src, corruption=corruption),
+    )
+    assert seen == ["s2", "s3", "s4"] and metrics["clean"]["num_samples"] == 3
+    cfg.eval.first_sample = 6
+    with pytest.raises(ValueError, match="eval.first_sample=6 is outside the 6 samples"):
+        run_robustness(
+            predictor,
+            cfg,
+            [parse_noise("clean")],
+            torch.device("cpu"),
+            progress=False,
+            dataset_fn=lambda corruption: DetectionDataset(src, corruption=corruption),
+        )

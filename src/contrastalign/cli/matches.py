@@ -84,6 +84,7 @@ def match_statistics(
                 batch_size=int(cfg.eval.batch_size),
                 num_workers=int(cfg.eval.num_workers),
                 max_samples=cfg.eval.max_samples,
+                first_sample=int(cfg.eval.first_sample),
                 progress=sys.stderr.isatty(),
                 desc=setting.name,
             )

@@ -52,6 +52,10 @@ class EvalConfig:
     batch_size: int = 2
     num_workers: int = 1
     max_samples: int | None = None
+    # Evaluate samples [first_sample, first_sample + max_samples) of the split. With a larger
+    # data.num_val, e.g. num_val=240 first_sample=120, a held-apart slice of the same world for
+    # tuning inference knobs (the first num_val samples do not change with num_val).
+    first_sample: int = 0
     seed: int = 0  # seed of the noise draws (the same for every model)
     breakdown: bool = True
 

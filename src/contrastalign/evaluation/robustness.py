@@ -109,14 +109,22 @@ def predict_split(
     desc: str = "eval",
     on_frame: Callable[[int, dict], None] | None = None,
     frames: int = 0,
+    first_sample: int = 0,
 ) -> dict[str, dict]:
-    """Run the predictor over (this rank's shard of) ``dataset``.
+    """Run the predictor over (this rank's shard of) samples ``[first_sample, first_sample +
+    max_samples)`` of ``dataset`` (to its end when ``max_samples`` is None).
 
     Returns token -> {"gt": SampleGroundTruth, "pred": SamplePredictions, "night": bool}.
     ``on_frame(frame_index, EvalFrame)`` is called for the first ``frames`` samples (rank 0).
     """
-    n = len(dataset) if max_samples is None else min(len(dataset), int(max_samples))
-    subset = torch.utils.data.Subset(dataset, range(n))
+    first = int(first_sample)
+    if first < 0 or (first > 0 and first >= len(dataset)):
+        raise ValueError(
+            f"eval.first_sample={first} is outside the {len(dataset)} samples of this split; "
+            "raise data.num_val (or num_train) or lower eval.first_sample"
+        )
+    end = len(dataset) if max_samples is None else min(len(dataset), first + int(max_samples))
+    subset = torch.utils.data.Subset(dataset, range(first, end))
     ws, rk = dist_utils.world_size(), dist_utils.rank()
     sampler = (
         torch.utils.data.DistributedSampler(subset, num_replicas=ws, rank=rk, shuffle=False)
@@ -221,6 +229,7 @@ def run_robustness(
                 batch_size=int(cfg.eval.batch_size),
                 num_workers=int(cfg.eval.num_workers),
                 max_samples=cfg.eval.max_samples,
+                first_sample=int(cfg.eval.get("first_sample", 0)),
                 progress=progress,
                 desc=setting.name,
                 on_frame=on_frame,
