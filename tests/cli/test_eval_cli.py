@@ -119,3 +119,30 @@ def test_checkpoint_config_wins_over_changed_defaults(tmp_path, tiny_run):
     )
     got, trained = json.loads(out.read_text()), json.loads((run / "metrics.json").read_text())
     assert _same_numbers(got["clean"], trained["clean"], "clean") == []
+
+
+def test_stored_data_and_eval_sections_win_over_a_recomposed_default(tmp_path, tiny_run):
+    """A sweep run stores only its command-line overrides (not the sweep's preset): recomposed,
+    they give the default data. Simulated by editing the stored config: the checkpoint's data and
+    eval sections are used, with a warning, and the user's own data.*/eval.* overrides still win."""
+    from omegaconf import OmegaConf
+
+    from contrastalign.cli.evaluate import checkpoint_config
+    from contrastalign.engine.checkpoint import load_checkpoint, save_checkpoint
+
+    state = load_checkpoint(tiny_run[0] / "checkpoints" / "last.pt")
+    stored = OmegaConf.create(state["config"])
+    stored.data.world.lidar_beams = 16
+    stored.eval.noise = ["clean", "spatial:graphbev_code"]
+    state["config"] = OmegaConf.to_yaml(stored)
+    ckpt = save_checkpoint(state, tmp_path / "ckpt" / "last.pt")
+    r = run_cli("contrastalign-eval", [f"checkpoint={ckpt}", *EVAL, f"out={tmp_path / 'm.json'}"])
+    assert r.returncode == 0, describe(r)
+    assert "data.world.lidar_beams (16 -> 32)" in r.stderr and "stored data and eval sections" in r.stderr
+    got = json.loads((tmp_path / "m.json").read_text())
+    assert set(got["spatial"]) == {"graphbev_code"}  # the stored eval.noise
+    cfg = checkpoint_config(state, str(ckpt), ["data.world.lidar_beams=8", "eval.noise=[clean]"])
+    assert cfg.data.world.lidar_beams == 8 and list(cfg.eval.noise) == ["clean"]
+    assert cfg.data.num_val == stored.data.num_val  # the rest of the stored data section
+    cfg = checkpoint_config(state, str(ckpt), [])
+    assert cfg.data.world.lidar_beams == 16

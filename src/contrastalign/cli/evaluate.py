@@ -72,6 +72,57 @@ def checkpoint_config(state: dict, checkpoint: str, overrides: list[str], prog: 
         cfg = adopt_sections(cfg, saved)
         for key, value in inference.items():
             OmegaConf.update(cfg, key, value)
+    return _stored_data(cfg, saved, overrides, checkpoint, prog)
+
+
+STORED_SECTIONS = ("data", "eval")
+
+
+def _stored_data(cfg, saved: str, overrides: list[str], checkpoint: str, prog: str):
+    """``cfg`` with the checkpoint's stored ``data`` and ``eval`` sections where composing its
+    training overrides gives others. A run of a sweep config (``-cd sweeps -cn robustness``)
+    stores only its command-line overrides, not the sweep's ``preset: bench``: recomposed from the
+    default config, it would be evaluated on the demo world and the demo's 32 val samples. The
+    user's own ``data.*`` and ``eval.*`` overrides still apply; a ``data=...`` group override keeps
+    the composed data section."""
+    from contrastalign.engine.run import model_config_diff
+
+    keys = [o.split("=", 1)[0].lstrip("+~") for o in overrides]
+    sections = tuple(sec for sec in STORED_SECTIONS if sec not in keys)
+    if not saved or not sections:
+        return cfg
+    mine = [k for k in keys if k.startswith(tuple(f"{sec}." for sec in sections))]
+
+    def users(diff: str) -> bool:
+        key = diff.split(" ", 1)[0]
+        return any(key == k or key.startswith(k + ".") for k in mine)
+
+    drift = [
+        d
+        for d in model_config_diff(saved, cfg, sections)
+        if not users(d) and not d.startswith("data.cache_dir ")
+    ]
+    if not drift:
+        return cfg
+    print(
+        f"{prog}: warning: the training overrides of {checkpoint} compose another data or eval "
+        f"config than it was trained with ({', '.join(drift[:6])}{', ...' if len(drift) > 6 else ''}); "
+        f"using the checkpoint's stored {' and '.join(sections)} sections (override their keys to change them)",
+        file=sys.stderr,
+    )
+    # The cache is where this machine keeps rendered samples, not part of what was trained on.
+    user = {
+        k: OmegaConf.select(cfg, k) for k in [*mine, "data.cache_dir"] if OmegaConf.select(cfg, k) is not None
+    }
+    # Stored values over composed ones, key by key: a key added since training keeps its default.
+    stored = OmegaConf.to_container(OmegaConf.create(saved), resolve=False)
+    merged = OmegaConf.to_container(cfg, resolve=False)
+    for sec in sections:
+        if isinstance(stored.get(sec), dict):
+            merged[sec] = OmegaConf.to_container(OmegaConf.merge(merged[sec], stored[sec]), resolve=False)
+    cfg = OmegaConf.create(merged)
+    for key, value in user.items():
+        OmegaConf.update(cfg, key, value, force_add=True)
     return cfg
 
 
