@@ -141,7 +141,7 @@ data:
         - 0.0
         - 0.0
         dark_fraction: 0.0
-    class_frequency_power: 1.0
+    class_frequency_power: 0.0
     box_inset_m: 0.05
     night_fraction: 0.2
     frames_per_scene: 8
@@ -161,7 +161,7 @@ data:
     - 2.0
     - 12.0
     ego_stopped_fraction: 0.2
-    lidar_beams: 32
+    lidar_beams: 16
     lidar_elevation_deg:
     - -30.67
     - 10.67
@@ -169,7 +169,7 @@ data:
     lidar_max_range_m: 70.0
     lidar_range_noise_m: 0.02
     lidar_dropout: 0.05
-    lidar_range_dropout: 0.25
+    lidar_range_dropout: 0.6
     lidar_dark_dropout: 0.5
     image_noise_day: 3.0
     image_noise_night: 10.0
@@ -360,6 +360,7 @@ trainer:
   eval_samples: 32
   log_every: 10
   resume: null
+  init_from: /work/runs/bench2_pretrain/0/checkpoints/last.pt
   progress: false
 logger:
   tensorboard: true
