@@ -10,8 +10,11 @@ this tool's arguments; every other argument is a Hydra override, applied on top 
 the checkpoint was trained with. Overrides that would change the model are refused,
 except the inference-only ``fusion.match_threshold`` and ``fusion.viz_score_threshold``. Where the
 training overrides compose another model today (a default changed since training), the model
-sections stored in the checkpoint are used, with a warning. A single ``noise=...`` group
-override evaluates clean plus that setting; otherwise ``eval.noise`` is used.
+sections stored in the checkpoint are used, with a warning. Likewise its stored ``data`` and
+``eval`` sections, where the recomposed ones differ (a sweep config's preset is not among the
+stored overrides), under the user's own ``data.*``/``eval.*`` overrides: by default the
+checkpoint is evaluated as its run evaluated it. A single ``noise=...`` group override evaluates
+clean plus that setting; otherwise ``eval.noise`` is used.
 """
 
 from __future__ import annotations
