@@ -159,23 +159,15 @@ def test_first_sample_selects_a_slice_and_is_checked():
         return inner(batch)
 
     cfg = _cfg()
-    cfg.eval.max_samples, cfg.eval.first_sample = 3, 2
-    metrics = run_robustness(
-        predictor,
-        cfg,
-        [parse_noise("clean")],
-        torch.device("cpu"),
-        progress=False,
-        dataset_fn=lambda corruption: DetectionDataset(src, corruption=corruption),
-    )
-    assert seen == ["s2", "s3", "s4"] and metrics["clean"]["num_samples"] == 3
-    cfg.eval.first_sample = 6
-    with pytest.raises(ValueError, match="eval.first_sample=6 is outside the 6 samples"):
-        run_robustness(
-            predictor,
-            cfg,
-            [parse_noise("clean")],
-            torch.device("cpu"),
-            progress=False,
-            dataset_fn=lambda corruption: DetectionDataset(src, corruption=corruption),
+
+    def run(first):
+        cfg.eval.max_samples, cfg.eval.first_sample = 3, first
+        dataset_fn = lambda corruption: DetectionDataset(src, corruption=corruption)  # noqa: E731
+        return run_robustness(
+            predictor, cfg, [parse_noise("clean")], torch.device("cpu"), progress=False, dataset_fn=dataset_fn
         )
+
+    metrics = run(2)
+    assert seen == ["s2", "s3", "s4"] and metrics["clean"]["num_samples"] == 3
+    with pytest.raises(ValueError, match="eval.first_sample=6 is outside the 6 samples"):
+        run(6)

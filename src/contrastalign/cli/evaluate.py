@@ -25,20 +25,14 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
+from contrastalign.cli import split_args
 from contrastalign.config.compose import ConfigError, compose_config
 
 OWN_ARGS = {"checkpoint": None, "out": None, "split": "val"}
 
 
-def parse_args(argv: list[str]):
-    own, overrides = dict(OWN_ARGS), []
-    for a in argv:
-        key = a.split("=", 1)[0]
-        if "=" in a and key in OWN_ARGS:
-            own[key] = a.split("=", 1)[1]
-        else:
-            overrides.append(a)
-    return own, overrides
+def parse_args(argv: list[str]) -> tuple[dict, list[str]]:
+    return split_args(argv, OWN_ARGS)
 
 
 def checkpoint_config(state: dict, checkpoint: str, overrides: list[str], prog: str = "contrastalign-eval"):

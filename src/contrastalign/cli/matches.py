@@ -18,6 +18,7 @@ import json
 import sys
 from pathlib import Path
 
+from contrastalign.cli import split_args
 from contrastalign.config.compose import ConfigError
 
 OWN_ARGS = {"checkpoint": None, "out": None, "split": "val", "radius": "2.0"}
@@ -25,15 +26,8 @@ DEFAULT_NOISE = ["clean", "spatial:graphbev_code", "temporal:3"]
 PROG = "contrastalign-matches"
 
 
-def parse_args(argv: list[str]):
-    own, overrides = dict(OWN_ARGS), []
-    for a in argv:
-        key = a.split("=", 1)[0]
-        if "=" in a and key in OWN_ARGS:
-            own[key] = a.split("=", 1)[1]
-        else:
-            overrides.append(a)
-    return own, overrides
+def parse_args(argv: list[str]) -> tuple[dict, list[str]]:
+    return split_args(argv, OWN_ARGS)
 
 
 def match_statistics(

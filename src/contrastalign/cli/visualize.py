@@ -13,20 +13,14 @@ import sys
 
 from tqdm import tqdm
 
+from contrastalign.cli import split_args
 from contrastalign.config.compose import ConfigError, compose_config
 
 OWN_ARGS = {"n": "4", "out": "viz.rrd", "split": "val"}
 
 
-def parse_args(argv: list[str]) -> tuple[dict[str, str], list[str]]:
-    own, overrides = dict(OWN_ARGS), []
-    for a in argv:
-        key = a.split("=", 1)[0]
-        if "=" in a and key in OWN_ARGS:
-            own[key] = a.split("=", 1)[1]
-        else:
-            overrides.append(a)
-    return own, overrides
+def parse_args(argv: list[str]) -> tuple[dict, list[str]]:
+    return split_args(argv, OWN_ARGS)
 
 
 def main(argv: list[str] | None = None) -> int:
