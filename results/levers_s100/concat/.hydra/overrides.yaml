@@ -1,0 +1,7 @@
+- preset=bench
+- data.seed=100
+- trainer.init_from=/work/runs/pretrain_s100/0/checkpoints/last.pt
+- eval.noise=[clean,"spatial:graphbev_code","temporal:3"]
+- trainer.threads=2
+- trainer.progress=false
+- fusion=concat
