@@ -2,10 +2,14 @@
 
 For each bin, the ground truth *and* the predictions are filtered into the bin, and the full
 nuScenes metric (:func:`contrastalign.evaluation.metrics.evaluate`) runs on what is left. A
-prediction is binned by its own properties (its own ego distance, its own predicted size
-against its predicted class's cut points), so a detection just across a bin edge from its
-object counts as a false positive in one bin and a miss in the other, as in BEVFusion's
-breakdown.
+prediction is binned by its own ego distance and lighting, as in BEVFusion's breakdown, so a
+detection just across a distance edge from its object counts as a false positive in one bin and
+a miss in the other. For size, a prediction by default takes the level of the object it detects:
+the nearest GT of its class within ``size_match_m`` (xy centre distance); only a prediction with
+no such GT is binned by its own predicted volume (``size_binning="matched_gt"``). Size levels are
+narrow (terciles of one class's volumes), often narrower than a detector's size error, so
+binning by the predicted volume (``size_binning="own"``) would turn most true positives into a
+false positive in one bin and a miss in another.
 
 - **distance**: xy distance of the box centre to the ego, near [0, 20) m, middle [20, 30) m,
   far [30, inf) m (the metric's class ranges still apply on top).
@@ -42,7 +46,14 @@ from contrastalign.evaluation.metrics import (
     gt_eval_mask,
 )
 
-__all__ = ["BreakdownConfig", "breakdown_metrics", "breakdown_results", "bin_map", "size_cut_points"]
+__all__ = [
+    "BreakdownConfig",
+    "bin_map",
+    "breakdown_metrics",
+    "breakdown_results",
+    "prediction_size_levels",
+    "size_cut_points",
+]
 
 SIZE_LEVELS: tuple[str, ...] = ("small", "moderate", "large")
 
@@ -58,6 +69,11 @@ class BreakdownConfig:
             (terciles: three equal-proportion levels, ContrastAlign Table 5).
         absent_classes: "skip" averages a bin's mAP over classes with GT in the bin; "zero"
             averages over all 10 classes, with AP 0 for absent ones (the devkit's mAP).
+        size_binning: how a prediction gets its size level. "matched_gt": the level of the
+            nearest GT of its class within ``size_match_m``, else its own volume's level;
+            "own": always its own predicted volume's level.
+        size_match_m: the xy centre distance (m) within which a prediction takes a GT's size
+            level; 2 m is the nuScenes threshold of the TP errors (``dist_th_tp``).
     """
 
     distance_bins: tuple[tuple[str, float, float], ...] = (
@@ -67,11 +83,21 @@ class BreakdownConfig:
     )
     size_quantiles: tuple[float, float] = (1 / 3, 2 / 3)
     absent_classes: Literal["skip", "zero"] = "skip"
+    size_binning: Literal["matched_gt", "own"] = "matched_gt"
+    size_match_m: float = 2.0
 
     def validate(self) -> None:
         if self.absent_classes not in ("skip", "zero"):
             raise MetricInputError(
                 f"BreakdownConfig.absent_classes must be 'skip' or 'zero', got {self.absent_classes!r}"
+            )
+        if self.size_binning not in ("matched_gt", "own"):
+            raise MetricInputError(
+                f"BreakdownConfig.size_binning must be 'matched_gt' or 'own', got {self.size_binning!r}"
+            )
+        if not (math.isfinite(self.size_match_m) and self.size_match_m > 0):
+            raise MetricInputError(
+                f"BreakdownConfig.size_match_m must be a positive distance in metres, got {self.size_match_m}"
             )
         q1, q2 = self.size_quantiles
         if not 0 < q1 < q2 < 1:
@@ -124,6 +150,40 @@ def _size_level(
     return np.where(np.isnan(q[:, 0]), -1, level)
 
 
+def prediction_size_levels(
+    pred_boxes: np.ndarray,
+    pred_labels: np.ndarray,
+    gt_boxes: np.ndarray,
+    gt_labels: np.ndarray,
+    cuts: Mapping[str, tuple[float, float] | None],
+    size_binning: Literal["matched_gt", "own"] = "matched_gt",
+    size_match_m: float = 2.0,
+) -> np.ndarray:
+    """(P,) size level 0/1/2 of each prediction of one sample, or -1 where its class has no cut
+    points.
+
+    Args:
+        pred_boxes: (P, 9) predicted boxes (x, y, z, l, w, h, yaw, vx, vy), global frame.
+        pred_labels: (P,) class ids.
+        gt_boxes: (G, 9) GT boxes of the same sample and frame; gt_labels: (G,) class ids.
+        cuts: per-class volume cut points (:func:`size_cut_points`).
+        size_binning: "matched_gt" gives a prediction the level of the nearest GT of its class
+            whose xy centre lies within ``size_match_m``, and its own volume's level otherwise;
+            "own" always uses its own volume.
+    """
+    own = _size_level(pred_boxes, pred_labels, cuts)
+    if size_binning == "own" or len(pred_boxes) == 0 or len(gt_boxes) == 0:
+        return own
+    gt_level = _size_level(gt_boxes, gt_labels, cuts)
+    d = np.hypot(
+        pred_boxes[:, None, 0] - gt_boxes[None, :, 0], pred_boxes[:, None, 1] - gt_boxes[None, :, 1]
+    )  # (P, G)
+    d = np.where(pred_labels[:, None] == gt_labels[None, :], d, np.inf)
+    nearest = np.argmin(d, axis=1)  # (P,)
+    close = d[np.arange(len(pred_boxes)), nearest] <= size_match_m
+    return np.where(close, gt_level[nearest], own)
+
+
 def breakdown_results(
     ground_truth: Mapping[str, SampleGroundTruth],
     predictions: Mapping[str, SamplePredictions],
@@ -168,7 +228,12 @@ def breakdown_results(
 
     cuts = size_cut_points(gts, cfg, bcfg.size_quantiles)
     gt_level = {t: _size_level(g.boxes, g.labels, cuts) for t, g in gts.items()}
-    pred_level = {t: _size_level(p.boxes, p.labels, cuts) for t, p in preds.items()}
+    pred_level = {
+        t: prediction_size_levels(
+            p.boxes, p.labels, gts[t].boxes, gts[t].labels, cuts, bcfg.size_binning, bcfg.size_match_m
+        )
+        for t, p in preds.items()
+    }
     for li, name in enumerate(SIZE_LEVELS):
         out["size"][name] = run(
             {t: lv == li for t, lv in gt_level.items()}, {t: lv == li for t, lv in pred_level.items()}
