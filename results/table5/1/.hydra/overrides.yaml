@@ -1,0 +1,3 @@
+- fusion=concat
+- trainer.init_from=/work/runs/bench2_pretrain/0/checkpoints/last.pt
+- trainer.progress=False
