@@ -112,3 +112,23 @@ def test_overrides_common_to_every_run_leave_the_labels(tmp_path):
     solo = tmp_path / "solo"
     _job(solo, 0, ["fusion=concat", init], _metrics(0.50, 0.40, 0.30))
     assert list(group_runs(find_runs([solo]))) == [f"fusion=concat {init}"]
+
+
+def test_eval_noise_does_not_split_groups_and_missing_settings_are_left_out(tmp_path):
+    """A sweep that evaluated fewer settings (eval.noise) beside a full one: the same
+    configuration; each setting's mean is over the runs that have it."""
+    root = tmp_path / "multirun"
+    full = _metrics(0.50, 0.40, 0.30)
+    few = _metrics(0.60, 0.42, 0.36)
+    del few["temporal"]  # evaluated on clean and graphbev_code only
+    few["RCE"].pop("temporal")
+    _job(root, 0, ["fusion=concat", "seed=0"], full)
+    _job(root, 1, ["fusion=concat", 'eval.noise=[clean,"spatial:graphbev_code"]', "seed=1"], few)
+    _job(root, 2, ["fusion=contrastalign", 'eval.noise=[clean,"spatial:graphbev_code"]'], few)
+    groups = group_runs(find_runs([root]))
+    assert sorted(groups) == ["fusion=concat", "fusion=contrastalign"]
+    md = write_report([root]).read_text()
+    # concat: clean, graphbev_code and its RCE over both runs (55.0 ± 7.1, 41.0 ± 1.4, RCE 20 and
+    # 30 % -> 25.0 ± 7.1); camera lag and its RCE from the full run alone (30.0; (0.5 - 0.3) / 0.5).
+    assert "| fusion=concat | 2 | 55.0 ± 7.1 | 41.0 ± 1.4 | 30.0 | 25.0 ± 7.1 | 40.0 |" in md
+    assert "| fusion=contrastalign | 1 | 60.0 | 42.0 | n/a | 30.0 | n/a |" in md

@@ -1,8 +1,10 @@
 """The paper's tables and robustness plots from multirun directories.
 
 Every job directory holds ``metrics.json`` (evaluation/robustness.py) and ``.hydra/overrides.yaml``
-(Hydra). Jobs that differ only in their seed overrides (``seed``, ``data.seed``, ``eval.seed``)
-are one *configuration*; their numbers are reported as mean +- std.
+(Hydra). Jobs that differ only in their seed overrides (``seed``, ``data.seed``, ``eval.seed``),
+in operational ones (threads, progress bars, workers) or in ``eval.noise`` (which settings were
+evaluated) are one *configuration*; their numbers are reported as mean +- std over the runs that
+have each setting.
 
 Tables (shaped like the ContrastAlign paper's):
 - Table 2: clean mAP, noisy mAP and RCE under spatial (``graphbev_code``) and temporal
@@ -39,6 +41,11 @@ OPERATIONAL_KEYS = (
     "device",
     "logger",
 )
+# Overrides that choose which evaluations a job runs, not the numbers they give (a setting's
+# result depends on the model, the samples and eval.seed only): runs that differ in them are one
+# configuration. A run without a setting counts as missing there: a group's mean and std over a
+# setting use the runs that have it, and a setting no run has reads "n/a".
+SETTING_KEYS = ("eval.noise",)
 SPATIAL_KEY = "graphbev_code"
 TEMPORAL_KEY = "camera_lag_s3"
 
@@ -55,7 +62,10 @@ class Run:
             sorted(
                 (k, v)
                 for k, v in self.overrides.items()
-                if k not in SEED_KEYS and not k.startswith(("hydra", "logger.")) and k not in OPERATIONAL_KEYS
+                if k not in SEED_KEYS
+                and not k.startswith(("hydra", "logger."))
+                and k not in OPERATIONAL_KEYS
+                and k not in SETTING_KEYS
             )
         )
 
