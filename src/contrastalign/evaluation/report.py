@@ -342,7 +342,8 @@ def write_report(dirs: Sequence[str | Path], out_dir: str | Path | None = None) 
     parts = [
         "# Report",
         f"{len(runs)} runs in {len(groups)} configurations, from: {', '.join(map(str, dirs))}. "
-        "Numbers are percent; mean ± std over runs that differ only in their seeds."
+        "Numbers are percent; mean ± std over runs that differ only in their seeds (or in operational "
+        "settings and eval.noise), each setting over the runs that evaluated it."
         + (
             " Common to every run, and left out of the labels: "
             + ", ".join(f"`{k}={v}`" for k, v in common_overrides(runs))
