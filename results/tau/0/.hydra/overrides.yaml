@@ -1,0 +1,4 @@
+- tau=0.05
+- trainer.init_from=/work/runs/bench2_pretrain/0/checkpoints/last.pt
+- eval.noise=[clean,"spatial:graphbev_code","temporal:3"]
+- trainer.progress=False
