@@ -1,0 +1,4 @@
+- fusion=concat
+- seed=1
+- trainer.init_from=/work/runs/bench2_pretrain/0/checkpoints/last.pt
+- trainer.progress=False
