@@ -113,11 +113,23 @@ def test_predictions_take_the_size_level_of_the_object_they_detect():
     far = [*cars[:2], box(-9, 12.5, 3.8, 1.0, 1.0), *cars[3:]]
     res = breakdown_results({"s": g}, {"s": pred(far, [CAR] * 9)}, {"s": False})
     assert res["size"]["small"].num_pred["car"] == 2 and res["size"]["moderate"].num_pred["car"] == 4
-    # A prediction of another class never takes a car's level.
+    # A prediction of another class never takes a car's level. With one pedestrian 31 m away
+    # (both pedestrian cut points at its volume 0.882), a pedestrian predicted on the volume-3
+    # car ("small", level 0) keeps its own level: volume 0.882 is not below either cut, "large".
+    gp = gt([*cars, box(0, -20, 0.7, 0.7, 1.8)], [CAR] * 9 + [PED])
+    levels = prediction_size_levels(
+        np.array([box(-9, 10, 0.7, 0.7, 1.8)]),
+        np.array([PED]),
+        gp.boxes,
+        gp.labels,
+        size_cut_points({"s": gp}),
+    )
+    assert levels.tolist() == [2]
+    # Without an evaluated pedestrian the class has no cut points: no size bin at all.
     levels = prediction_size_levels(
         np.array([box(-9, 10, 0.7, 0.7, 1.8)]), np.array([PED]), g.boxes, g.labels, size_cut_points({"s": g})
     )
-    assert levels.tolist() == [-1]  # no evaluated pedestrian: no cut points, no size bin
+    assert levels.tolist() == [-1]
 
 
 def test_predictions_binned_by_their_own_size_on_request():
