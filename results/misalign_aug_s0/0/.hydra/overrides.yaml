@@ -1,0 +1,8 @@
+- preset=bench
+- fusion=concat
+- data.augment.misalign_prob=0.5
+- data.augment.misalign_rot_deg=20
+- data.augment.misalign_trans_m=0.4
+- trainer.init_from=/work/runs/bench2_pretrain/0/checkpoints/last.pt
+- eval.noise=[clean,"spatial:graphbev_code","temporal:3"]
+- trainer.progress=False
