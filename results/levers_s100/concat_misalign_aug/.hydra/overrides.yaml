@@ -1,0 +1,10 @@
+- preset=bench
+- data.seed=100
+- fusion=concat
+- data.augment.misalign_prob=0.5
+- data.augment.misalign_rot_deg=20
+- data.augment.misalign_trans_m=0.4
+- trainer.init_from=/work/runs/pretrain_s100/0/checkpoints/last.pt
+- eval.noise=[clean,"spatial:graphbev_code","temporal:3"]
+- trainer.threads=1
+- trainer.progress=false

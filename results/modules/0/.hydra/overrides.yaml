@@ -1,0 +1,4 @@
+- fusion=instances_only
+- trainer.init_from=/work/runs/bench2_pretrain/0/checkpoints/last.pt
+- trainer.threads=1
+- trainer.progress=False
