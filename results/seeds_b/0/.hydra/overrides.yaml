@@ -1,0 +1,5 @@
+- fusion=lidar_only
+- seed=1
+- trainer.init_from=/work/runs/bench2_pretrain/0/checkpoints/last.pt
+- eval.noise=[clean,"spatial:graphbev_code","temporal:3"]
+- trainer.progress=False
