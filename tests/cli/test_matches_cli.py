@@ -7,11 +7,14 @@ from __future__ import annotations
 import json
 import math
 
+import pytest
 from ca_run_helpers import describe, run_cli, trained_run
 
 EVAL = ["eval.max_samples=4", "eval.batch_size=2", "eval.num_workers=0", "trainer.threads=1"]
 
 
+# Both tests below share one tiny trained ContrastAlign run (~100 s on 2 shared cores): slow.
+@pytest.mark.slow
 def test_statistics_of_a_trained_contrastalign_run(tmp_path_factory):
     run, _ = trained_run(tmp_path_factory.getbasetemp() / "ca_trained", ("fusion=contrastalign",))
     ckpt = run / "checkpoints" / "last.pt"
@@ -44,6 +47,7 @@ def test_other_fusions_and_missing_arguments_are_refused(tiny_run):
     assert r.returncode == 2 and "checkpoint=PATH is required" in r.stderr, describe(r)
 
 
+@pytest.mark.slow
 def test_the_retrieval_threshold_is_an_inference_override(tmp_path_factory, tmp_path):
     # fusion.match_threshold changes no weight: contrastalign-eval and contrastalign-matches take
     # it; above 1 (cosine similarity's maximum) nothing can match. Weight-changing keys stay refused.

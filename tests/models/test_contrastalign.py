@@ -244,6 +244,7 @@ def _paint(bev, box, feat):
 GRID2 = BEVGrid.from_bounds([-20.0, 20.0, 0.4], [-20.0, 20.0, 0.4])
 
 
+@pytest.mark.slow  # trains two small models: ~80 s on 2 shared cores
 def test_controlled_retrieval_beats_nearest_centre(capsys):
     """Camera instances are the LiDAR instances displaced by a known 2 m shift (and seen through
     another "modality": a fixed random linear map of the features, plus noise), with a camera-only

@@ -32,6 +32,11 @@ FUSIONS = sorted(
 )
 HEADS = sorted(p.name.removesuffix(".yaml") for p in (CONF / "head").iterdir() if p.name.endswith(".yaml"))
 PAIRS = [(f, h) for f in FUSIONS for h in HEADS]
+# The full product for the training-step test costs ~90 s; the default suite keeps every fusion
+# with the bench preset's head (TransFusion) and runs the CenterPoint pairs under `make test-slow`.
+TRAIN_PAIRS = [
+    pytest.param(f, h, marks=pytest.mark.slow) if h == "centerpoint" else pytest.param(f, h) for f, h in PAIRS
+]
 # An untrained head's centre offsets are a fraction of a cell; 2 cells of slack around the grid
 # extent leaves room for the random initialisation while still catching a box in the wrong frame
 # (e.g. rows and columns swapped on a non-square grid, or metres read as cells).
@@ -78,7 +83,7 @@ def fusion_class(cfg):
     return get_class(str(cfg.fusion._target_))
 
 
-@pytest.mark.parametrize(("fusion", "head"), PAIRS)
+@pytest.mark.parametrize(("fusion", "head"), TRAIN_PAIRS)
 def test_training_step_reaches_every_parameter(fusion, head):
     cfg = config(fusion, head)
     batch = batch_for(cfg, "train")

@@ -73,7 +73,11 @@ def test_sweep_config_errors_exit_nonzero_and_write_nothing(tmp_path, args, name
     assert _not_hydras(tmp_path) == [], "a config error must not create run outputs"
 
 
-@pytest.mark.parametrize("name", ["robustness", "modules", "tau", "k", "seeds"])
+# One stage-2 sweep in the default suite; the other four (~10 s each) under `make test-slow`.
+@pytest.mark.parametrize(
+    "name",
+    ["robustness", *(pytest.param(n, marks=pytest.mark.slow) for n in ("modules", "tau", "k", "seeds"))],
+)
 def test_stage_two_sweep_without_its_lidar_checkpoint_fails_with_the_recipe(tmp_path, name):
     """The bench sweeps set trainer.init_from: ??? (BEVFusion's two stages): forgetting the
     stage-1 checkpoint fails before training and says how to make one."""
