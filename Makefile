@@ -30,8 +30,12 @@ $(VENV)/.installed: pyproject.toml Makefile
 	$(VENV)/bin/rerun analytics disable >/dev/null 2>&1 || true
 	touch $@
 
+# The default suite runs on every core (pytest-xdist), whole files per worker so that each
+# module-scoped fixture is built once; tests/conftest.py gives each worker its share of threads.
+# Pass XDIST=0 to run it in one process (e.g. to read a traceback in order).
+XDIST ?= auto
 test: install
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -m "not slow" $(if $(filter 0,$(XDIST)),,-n $(XDIST) --dist loadfile)
 
 test-slow: install
 	$(PY) -m pytest -q -m slow

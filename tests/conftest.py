@@ -17,6 +17,14 @@ from pathlib import Path
 import pytest
 from hypothesis import settings
 
+# Under pytest-xdist (`make test` runs `-n auto`), each worker process gets an equal share of the
+# cores, so that workers x intra-op threads fits the machine instead of oversubscribing it.
+_XDIST_WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0"))
+if _XDIST_WORKERS > 1:
+    import torch
+
+    torch.set_num_threads(max(1, (os.cpu_count() or 1) // _XDIST_WORKERS))
+
 settings.register_profile("repeatable", derandomize=True)
 settings.register_profile("explore", derandomize=False, max_examples=300)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "repeatable"))
