@@ -1,0 +1,9 @@
+- preset=bench
+- fusion=concat
+- data.seed=100
+- data.world.lidar_beams=12
+- data.num_val=360
+- eval.noise=[clean,"spatial:graphbev_code"]
+- trainer.init_from=/work/runs/tune2_b12_pre/0/checkpoints/last.pt
+- trainer.threads=1
+- trainer.progress=false

@@ -1,0 +1,5 @@
+- seed=0
+- data.seed=100
+- data.world.lidar_beams=12
+- trainer.threads=1
+- trainer.progress=False

@@ -1,0 +1,6 @@
+- seed=0
+- data.seed=100
+- data.world.lidar_beams=12
+- data.world.lidar_dark_dropout=0.8
+- trainer.threads=1
+- trainer.progress=False
