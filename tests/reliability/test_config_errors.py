@@ -79,7 +79,7 @@ def test_sweep_config_errors_exit_nonzero_and_write_nothing(tmp_path, args, name
     ["robustness", *(pytest.param(n, marks=pytest.mark.slow) for n in ("modules", "tau", "k", "seeds"))],
 )
 def test_stage_two_sweep_without_its_lidar_checkpoint_fails_with_the_recipe(tmp_path, name):
-    """The bench sweeps set trainer.init_from: ??? (BEVFusion's two stages): forgetting the
+    """The bench sweeps set trainer.init_from: LIDAR_PRETRAIN_CHECKPOINT (BEVFusion's two stages): forgetting the
     stage-1 checkpoint fails before training and says how to make one."""
     sweep_dir = tmp_path / "multirun"
     r = run_cli(

@@ -26,7 +26,7 @@ from contrastalign.config import register_configs
 
 register_configs()
 
-# The placeholder of trainer.init_from in the stage-2 sweeps (sweeps/*.yaml).
+# The required-value sentinel of trainer.init_from in the stage-2 sweeps (sweeps/*.yaml).
 INIT_FROM_REQUIRED = "LIDAR_PRETRAIN_CHECKPOINT"
 
 
@@ -111,7 +111,7 @@ def train(
     out = Path(out_dir)
     task_overrides = list(task_overrides)
     if cfg.trainer.init_from == INIT_FROM_REQUIRED:
-        # The bench sweeps are stage 2 of BEVFusion's recipe and leave this placeholder (a YAML
+        # The bench sweeps are stage 2 of BEVFusion's recipe and set this sentinel (a YAML
         # ``???`` would not do: OmegaConf merges it as "keep the value below", here null).
         raise ValueError(
             "this sweep starts every model from a LiDAR-only checkpoint and needs trainer.init_from=PATH: "
