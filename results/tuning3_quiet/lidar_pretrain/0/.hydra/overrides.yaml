@@ -1,0 +1,6 @@
+- seed=0
+- data.seed=100
+- data.world.image_noise_day=1.0
+- data.world.image_noise_night=4.0
+- trainer.threads=1
+- trainer.progress=False

@@ -1,0 +1,11 @@
+- preset=bench
+- fusion=lidar_only
+- data.seed=100
+- data.world.appearance_class_separation=1.0
+- data.world.image_noise_day=1.0
+- data.world.image_noise_night=4.0
+- data.num_val=360
+- eval.noise=[clean]
+- trainer.init_from=/work/runs/tune3_s_pre/0/checkpoints/last.pt
+- trainer.threads=1
+- trainer.progress=false
