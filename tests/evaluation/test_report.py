@@ -132,3 +132,17 @@ def test_eval_noise_does_not_split_groups_and_missing_settings_are_left_out(tmp_
     # 30 % -> 25.0 ± 7.1); camera lag and its RCE from the full run alone (30.0; (0.5 - 0.3) / 0.5).
     assert "| fusion=concat | 2 | 55.0 ± 7.1 | 41.0 ± 1.4 | 30.0 | 25.0 ± 7.1 | 40.0 |" in md
     assert "| fusion=contrastalign | 1 | 60.0 | 42.0 | n/a | 30.0 | n/a |" in md
+
+
+def test_rows_follow_the_sweeps_job_order_past_job_9(tmp_path):
+    """Hydra numbers jobs 0, 1, ..., 11 in the sweep's parameter order; a plain string sort would
+    put job 10 before job 2. The report keeps the sweep's order, in its groups and its rows."""
+    root = tmp_path / "multirun"
+    for num in (11, 2, 10, 0, 1, 9):  # created out of order: the file system's order is not used
+        _job(root, num, [f"k={num}"], _metrics(0.5, 0.4, 0.3))
+    assert [r.path.name for r in find_runs([root])] == ["0", "1", "2", "9", "10", "11"]
+    assert list(group_runs(find_runs([root]))) == ["k=0", "k=1", "k=2", "k=9", "k=10", "k=11"]
+    md = write_report([root]).read_text()
+    table = md.split("## Noisy misalignment (paper Table 2)")[1].split("##")[0]
+    rows = [line.split("|")[1].strip() for line in table.splitlines() if line.startswith("| k=")]
+    assert rows == ["k=0", "k=1", "k=2", "k=9", "k=10", "k=11"]

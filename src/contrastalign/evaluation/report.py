@@ -19,6 +19,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -87,14 +88,25 @@ def _parse_overrides(path: Path) -> dict[str, str]:
     return out
 
 
+def _natural_key(path: Path) -> tuple:
+    """Sort key that orders digit runs by value: a multirun's job ``2`` before job ``10``."""
+    return tuple(
+        (0, int(part), "") if part.isdigit() else (1, 0, part)
+        for part in re.split(r"(\d+)", path.as_posix())
+        if part
+    )
+
+
 def find_runs(dirs: Iterable[str | Path]) -> list[Run]:
-    """Every job under ``dirs`` with a metrics.json (its overrides may be empty)."""
+    """Every job under ``dirs`` with a metrics.json (its overrides may be empty), in the order
+    of ``dirs`` and, within one, in the sweep's job order (job numbers compared as numbers), so
+    that the report's rows follow the sweep's parameter order."""
     runs = []
     for d in dirs:
         d = Path(d)
         if not d.exists():
             raise FileNotFoundError(f"report: {d} does not exist")
-        for m in sorted(d.rglob("metrics.json")):
+        for m in sorted(d.rglob("metrics.json"), key=_natural_key):
             if m.parent.name == "eval":  # contrastalign-eval outputs sit beside their run
                 continue
             ov = m.parent / ".hydra" / "overrides.yaml"
