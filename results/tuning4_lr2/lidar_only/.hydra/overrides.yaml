@@ -1,0 +1,9 @@
+- preset=bench
+- fusion=lidar_only
+- data.seed=100
+- trainer.lr=2e-3
+- data.num_val=360
+- eval.noise=[clean]
+- trainer.init_from=/work/runs/tune3_n_pre/0/checkpoints/last.pt
+- trainer.threads=1
+- trainer.progress=false
