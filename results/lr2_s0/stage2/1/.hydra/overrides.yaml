@@ -1,0 +1,4 @@
+- fusion=concat
+- trainer.lr=0.002
+- trainer.init_from=/work/runs/s0_pre/0/checkpoints/last.pt
+- trainer.progress=False
