@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import csv
 import json
+from pathlib import Path
 
 import pytest
 
 from contrastalign.cli.report import main as report_main
-from contrastalign.evaluation.report import find_runs, group_runs, write_report
+from contrastalign.evaluation.report import _natural_key, find_runs, group_runs, write_report
 
 
 def _metrics(clean, spatial, temporal):
@@ -146,3 +147,11 @@ def test_rows_follow_the_sweeps_job_order_past_job_9(tmp_path):
     table = md.split("## Noisy misalignment (paper Table 2)")[1].split("##")[0]
     rows = [line.split("|")[1].strip() for line in table.splitlines() if line.startswith("| k=")]
     assert rows == ["k=0", "k=1", "k=2", "k=9", "k=10", "k=11"]
+
+
+def test_job_sort_key_takes_only_ascii_digit_runs_as_numbers():
+    """``²`` and ``٣`` pass ``str.isdigit``, and ``int("²")`` raises: a path holding them must
+    still sort, as text, with the ASCII digit runs around them compared as numbers."""
+    paths = [Path(p) for p in ("run1²10/0", "run1²2/0", "run٣/1", "run10/0", "run9/0")]
+    order = sorted(paths, key=_natural_key)
+    assert [p.as_posix() for p in order] == ["run1²2/0", "run1²10/0", "run9/0", "run10/0", "run٣/1"]

@@ -89,10 +89,12 @@ def _parse_overrides(path: Path) -> dict[str, str]:
 
 
 def _natural_key(path: Path) -> tuple:
-    """Sort key that orders digit runs by value: a multirun's job ``2`` before job ``10``."""
+    """Sort key that orders ASCII digit runs by value: a multirun's job ``2`` before job ``10``.
+    Other characters, digit-like ones such as ``²`` included, compare as text."""
+    # re.split with one capture group alternates text (even positions) and digit runs (odd).
     return tuple(
-        (0, int(part), "") if part.isdigit() else (1, 0, part)
-        for part in re.split(r"(\d+)", path.as_posix())
+        (0, int(part), "") if i % 2 else (1, 0, part)
+        for i, part in enumerate(re.split(r"([0-9]+)", path.as_posix()))
         if part
     )
 
