@@ -1,0 +1,8 @@
+- preset=bench
+- fusion=concat
+- trainer.max_steps=1800
+- data.num_val=600
+- eval.noise=[clean,"spatial:graphbev_code"]
+- trainer.init_from=/work/runs/s0_pre/0/checkpoints/last.pt
+- trainer.threads=1
+- trainer.progress=false

@@ -1,0 +1,8 @@
+- preset=bench
+- fusion=lidar_only
+- trainer.max_steps=1800
+- data.num_val=600
+- eval.noise=[clean]
+- trainer.init_from=/work/runs/s0_pre/0/checkpoints/last.pt
+- trainer.threads=1
+- trainer.progress=false
