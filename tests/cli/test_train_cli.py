@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+import torch
 from ca_run_helpers import TINY, describe, run_cli
 
 from contrastalign.cli.train import check_run_dir_override
@@ -125,3 +126,37 @@ def test_init_from_a_finished_run_loads_every_tensor(tmp_path, tiny_run):
     line = next(x for x in r.stdout.splitlines() if x.startswith("trainer.init_from="))
     assert "0 new (none)" in line and "1 of another shape (fusion.fuser.0.weight:" in line, line
     assert (run_dir / "metrics.json").is_file()
+
+
+def test_init_camera_from_loads_the_camera_branch_of_a_finished_run(tmp_path, tiny_run):
+    ckpt = tiny_run[0] / "checkpoints" / "last.pt"
+    run_dir = tmp_path / "run"
+    r = run_cli(
+        "contrastalign-train",
+        [*FAST, f"trainer.init_camera_from={ckpt}", f"hydra.run.dir={run_dir}"],
+        timeout=300,
+    )
+    assert r.returncode == 0, describe(r)
+    line = next(x for x in r.stdout.splitlines() if x.startswith("trainer.init_camera_from="))
+    n_camera = sum(
+        k.startswith(("image_encoder.", "view_transform."))
+        for k in torch.load(ckpt, weights_only=True)["model"]
+    )
+    assert f": {n_camera} tensors of the camera branch (image_encoder, view_transform) loaded" in line, line
+    assert (run_dir / "metrics.json").is_file()
+
+
+def test_init_camera_from_into_a_model_without_a_camera_exits_with_message(tmp_path, tiny_run):
+    ckpt = tiny_run[0] / "checkpoints" / "last.pt"
+    run_dir = tmp_path / "run"
+    r = run_cli(
+        "contrastalign-train",
+        [*FAST, "fusion=lidar_only", f"trainer.init_camera_from={ckpt}", f"hydra.run.dir={run_dir}"],
+        timeout=300,
+    )
+    assert r.returncode == 1, describe(r)
+    assert "this model has no camera branch" in r.stderr and "drop trainer.init_camera_from" in r.stderr, (
+        describe(r)
+    )
+    assert "Traceback" not in r.stderr
+    assert not (run_dir / "checkpoints").exists()

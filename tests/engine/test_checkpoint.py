@@ -15,6 +15,7 @@ from ca_run_helpers import TINY
 from contrastalign.config.compose import compose_config
 from contrastalign.engine.checkpoint import (
     CheckpointError,
+    init_camera_from,
     init_model_from,
     load_checkpoint,
     load_model_state,
@@ -200,3 +201,46 @@ def test_init_from_an_unrelated_state_dict_is_refused(concat_model):
         init_model_from(
             concat_model, {"w": torch.zeros(3), "fusion.fuser.0.weight": torch.zeros(1)}, "other.pt"
         )
+
+
+def test_init_camera_from_copies_the_camera_branch_and_nothing_else():
+    """trainer.init_camera_from: a concat model, already started from a LiDAR-only one, takes
+    its image encoder and view transform from a camera-only model; every other tensor stays."""
+    torch.manual_seed(5)
+    camera = build_detector(compose_config([*TINY, "fusion=camera_only"]))
+    torch.manual_seed(6)
+    fused = build_detector(compose_config([*TINY, "fusion=concat"]))
+    before = {k: v.clone() for k, v in fused.state_dict().items()}
+    src = camera.state_dict()
+    loaded = init_camera_from(fused, src, "camera.pt")
+    got = fused.state_dict()
+    camera_keys = sorted(k for k in got if k.split(".", 1)[0] in ("image_encoder", "view_transform"))
+    assert loaded == camera_keys and camera_keys
+    for k, v in got.items():
+        if k in camera_keys:
+            assert torch.equal(v, src[k]), k
+        else:  # the camera-only model's fuser and head are not taken, although their names match
+            assert torch.equal(v, before[k]), k
+    assert any(not torch.equal(src[k], before[k]) for k in camera_keys)
+    assert any(k.startswith("head.") and not torch.equal(src[k], got[k]) for k in got if k in src)
+
+
+def test_init_camera_from_refuses_a_checkpoint_or_model_without_a_camera(concat_model):
+    lidar = build_detector(compose_config([*TINY, "fusion=lidar_only"]))
+    with pytest.raises(CheckpointError, match=r"init_camera_from=l.pt: the checkpoint has no camera branch"):
+        init_camera_from(concat_model, lidar.state_dict(), "l.pt")
+    with pytest.raises(CheckpointError, match=r"init_camera_from=c.pt: this model has no camera branch"):
+        init_camera_from(lidar, concat_model.state_dict(), "c.pt")
+
+
+def test_init_camera_from_refuses_a_camera_branch_of_another_shape(concat_model):
+    """A view transform with other depth bins would load only in part: refused, naming the
+    tensors, and the model is left as it was."""
+    other = build_detector(compose_config([*TINY, "fusion=camera_only", "view_transform.out_channels=16"]))
+    before = {k: v.clone() for k, v in concat_model.state_dict().items()}
+    with pytest.raises(
+        CheckpointError, match=r"camera branch does not fit this model.*shape mismatches: view_transform\."
+    ):
+        init_camera_from(concat_model, other.state_dict(), "o.pt")
+    for k, v in concat_model.state_dict().items():
+        assert torch.equal(v, before[k]), k

@@ -81,7 +81,12 @@ def train(
     from contrastalign.data.dataset import build_dataset
     from contrastalign.data.misalign import parse_noise
     from contrastalign.engine import distributed as du
-    from contrastalign.engine.checkpoint import init_model_from, load_checkpoint
+    from contrastalign.engine.checkpoint import (
+        CAMERA_BRANCH,
+        init_camera_from,
+        init_model_from,
+        load_checkpoint,
+    )
     from contrastalign.engine.hooks import CheckpointHook, EvalHook, LoggingHook, ProgressHook
     from contrastalign.engine.optim import build_optimizer, build_scheduler
     from contrastalign.engine.run import (
@@ -150,9 +155,11 @@ def train(
             resume_state = load_checkpoint(resume, map_location=info.device)
             check_resumable(resume, resume_state, compat_check)
 
-        init_state = None
+        init_state = camera_state = None
         if cfg.trainer.init_from and not resume:
             init_state = load_checkpoint(cfg.trainer.init_from, map_location=info.device)["model"]
+        if cfg.trainer.init_camera_from and not resume:
+            camera_state = load_checkpoint(cfg.trainer.init_camera_from, map_location=info.device)["model"]
 
         train_set = build_dataset(cfg, "train")
         model = build_detector(cfg).to(info.device)
@@ -166,6 +173,15 @@ def train(
                     f"trainer.init_from={cfg.trainer.init_from}: {len(report['loaded'])} tensors loaded, "
                     f"{len(report['new'])} new ({new_modules}) and {len(report['shape_mismatch'])} of another "
                     f"shape{mismatch} keep their fresh init",
+                    flush=True,
+                )
+        if camera_state is not None:
+            loaded = init_camera_from(model, camera_state, str(cfg.trainer.init_camera_from))
+            del camera_state
+            if info.is_main:
+                print(
+                    f"trainer.init_camera_from={cfg.trainer.init_camera_from}: {len(loaded)} tensors of the camera "
+                    f"branch ({', '.join(CAMERA_BRANCH)}) loaded",
                     flush=True,
                 )
         optimizer = build_optimizer(model, float(cfg.trainer.lr), float(cfg.trainer.weight_decay))

@@ -32,6 +32,11 @@ class TrainerConfig:
     # (BEVFusion's load_from: fusion starts from a LiDAR-only checkpoint). Tensors matching by
     # name and shape are copied; the rest keep their fresh init. A resume takes precedence.
     init_from: str | None = None
+    # null | a checkpoint of a model with a camera (e.g. fusion=camera_only) whose camera branch
+    # (image encoder, view transform) replaces this run's before step 0, after init_from; it must
+    # fit exactly. BEVFusion starts its camera backbone from pretrained weights. A resume takes
+    # precedence.
+    init_camera_from: str | None = None
     progress: bool = True
 
 

@@ -34,6 +34,8 @@ __all__ = [
     "load_checkpoint",
     "load_model_state",
     "init_model_from",
+    "init_camera_from",
+    "CAMERA_BRANCH",
     "rng_state",
     "set_rng_state",
     "FORMAT_VERSION",
@@ -207,6 +209,57 @@ def init_model_from(
         )
     model.load_state_dict({k: state_dict[k] for k in loaded}, strict=False)
     return {"loaded": loaded, "shape_mismatch": mismatch, "new": new, "unused": unused}
+
+
+# The modules of the camera branch (FusionDetector): what trainer.init_camera_from copies.
+CAMERA_BRANCH = ("image_encoder", "view_transform")
+
+
+def init_camera_from(model: torch.nn.Module, state_dict: dict[str, torch.Tensor], source: str) -> list[str]:
+    """Initialise the camera branch of ``model`` (``CAMERA_BRANCH``: image encoder and view
+    transform) from another model's (``trainer.init_camera_from``), e.g. a trained
+    ``camera_only`` detector; every other tensor is left as it is.
+
+    BEVFusion's fused detector starts its camera backbone from pretrained weights
+    (nuImages) and the rest from the LiDAR-only detector; here the camera branch comes from a
+    camera-only detector trained on the same world. Unlike ``init_model_from``, the branch
+    must fit exactly: every camera tensor of the model is in the checkpoint with its shape
+    (another backbone, image size or depth bins would otherwise leave part of the branch
+    fresh without a word). Returns the keys loaded.
+    """
+    prefixes = tuple(f"{m}." for m in CAMERA_BRANCH)
+    own = {k: v for k, v in model.state_dict().items() if k.startswith(prefixes)}
+    if not own:
+        raise CheckpointError(
+            f"trainer.init_camera_from={source}: this model has no camera branch (its fusion does not use "
+            "the camera, e.g. fusion=lidar_only); drop trainer.init_camera_from"
+        )
+    theirs = {k: v for k, v in state_dict.items() if k.startswith(prefixes)}
+    if not theirs:
+        raise CheckpointError(
+            f"trainer.init_camera_from={source}: the checkpoint has no camera branch (no "
+            f"{'/'.join(CAMERA_BRANCH)} tensors; a lidar_only checkpoint?); pass one of a model with a camera, "
+            "e.g. one trained with fusion=camera_only"
+        )
+    missing = sorted(set(own) - set(theirs))
+    shapes = sorted(
+        f"{k}: checkpoint {tuple(theirs[k].shape)} vs model {tuple(own[k].shape)}"
+        for k in set(own) & set(theirs)
+        if tuple(own[k].shape) != tuple(theirs[k].shape)
+    )
+    unexpected = sorted(set(theirs) - set(own))
+    if missing or shapes or unexpected:
+        parts = []
+        for name, items in (("missing", missing), ("shape mismatches", shapes), ("unexpected", unexpected)):
+            if items:
+                more = f", ... ({len(items)} in all)" if len(items) > 6 else ""
+                parts.append(f"{name}: {', '.join(items[:6])}{more}")
+        raise CheckpointError(
+            f"trainer.init_camera_from={source}: its camera branch does not fit this model (another backbone, "
+            f"view transform, image size or depth bins?): " + "; ".join(parts)
+        )
+    model.load_state_dict(theirs, strict=False)
+    return sorted(theirs)
 
 
 def rng_state() -> dict[str, Any]:
