@@ -146,3 +146,21 @@ def test_stored_data_and_eval_sections_win_over_a_recomposed_default(tmp_path, t
     assert cfg.data.num_val == stored.data.num_val  # the rest of the stored data section
     cfg = checkpoint_config(state, str(ckpt), [])
     assert cfg.data.world.lidar_beams == 16
+
+
+@pytest.mark.parametrize("threads", [1, 3])
+def test_trainer_threads_sets_the_evaluations_torch_threads(tmp_path, tiny_run, threads):
+    """trainer.threads was ignored by contrastalign-eval, so two evaluations side by side on 2
+    cores ran 2 threads each; two values show the override, not torch's default, decides."""
+    ckpt = tiny_run[0] / "checkpoints" / "last.pt"
+    out = tmp_path / "m.json"
+    args = [
+        f"checkpoint={ckpt}",
+        *EVAL[:-1],
+        f"trainer.threads={threads}",
+        "eval.noise=[clean]",
+        f"out={out}",
+    ]
+    r = run_cli("contrastalign-eval", args)
+    assert r.returncode == 0, describe(r)
+    assert json.loads(out.read_text())["run"]["threads"] == threads

@@ -14,7 +14,8 @@ sections stored in the checkpoint are used, with a warning. Likewise its stored 
 ``eval`` sections, where the recomposed ones differ (a sweep config's preset is not among the
 stored overrides), under the user's own ``data.*``/``eval.*`` overrides: by default the
 checkpoint is evaluated as its run evaluated it. A single ``noise=...`` group override evaluates
-clean plus that setting; otherwise ``eval.noise`` is used.
+clean plus that setting; otherwise ``eval.noise`` is used. ``trainer.threads=N`` (N > 0) sets torch's
+threads, as in training; the count used is recorded in the metrics' ``run.threads``.
 """
 
 from __future__ import annotations
@@ -70,6 +71,19 @@ def checkpoint_config(state: dict, checkpoint: str, overrides: list[str], prog: 
         for key, value in inference.items():
             OmegaConf.update(cfg, key, value)
     return _stored_data(cfg, saved, overrides, checkpoint, prog)
+
+
+def apply_threads(cfg) -> int:
+    """Set torch's intra-op threads to ``trainer.threads`` where it is > 0 (the checkpoint's
+    training value unless overridden; 0 leaves torch's default) and return the count in use.
+    Two evaluations side by side on 2 cores with torch's default of 2 threads each make their
+    OpenMP threads wait on each other, several times slower than 1 thread each."""
+    import torch
+
+    threads = int(cfg.trainer.threads)
+    if threads > 0:
+        torch.set_num_threads(threads)
+    return torch.get_num_threads()
 
 
 STORED_SECTIONS = ("data", "eval")
@@ -137,6 +151,7 @@ def evaluate_checkpoint(
 
     state = load_checkpoint(checkpoint)
     cfg = checkpoint_config(state, checkpoint, overrides)
+    threads = apply_threads(cfg)
     info = du.init_distributed(str(cfg.device))
     finished = False
     try:
@@ -160,6 +175,7 @@ def evaluate_checkpoint(
                 "checkpoint": str(checkpoint),
                 "step": int(state.get("step", -1)),
                 "world_size": info.world_size,
+                "threads": threads,
             }
             write_metrics(metrics, out_path)
             print(format_metrics_table(metrics))

@@ -36,7 +36,7 @@ def match_statistics(
     """Setting name -> ``evaluation.matches.summarize`` dict; also written to ``out`` as JSON."""
     import torch
 
-    from contrastalign.cli.evaluate import checkpoint_config
+    from contrastalign.cli.evaluate import apply_threads, checkpoint_config
     from contrastalign.data.dataset import build_dataset
     from contrastalign.data.misalign import Corrupt, parse_noise
     from contrastalign.engine.checkpoint import CheckpointError, load_checkpoint, load_model_state
@@ -53,6 +53,7 @@ def match_statistics(
             f"{checkpoint} is a fusion={cfg.fusion._target_.rsplit('.', 1)[-1]} model; "
             "contrastalign-matches reads ContrastAlign's instance matches (fusion=contrastalign)"
         )
+    apply_threads(cfg)
     torch.manual_seed(int(cfg.seed))
     model = build_detector(cfg)
     load_model_state(model, state["model"], str(checkpoint))
