@@ -1,0 +1,4 @@
+- seed=0
+- fusion=camera_only
+- trainer.threads=1
+- trainer.progress=False

@@ -1,0 +1,6 @@
+- fusion=concat
+- trainer.init_from=/work/runs/s0_pre/0/checkpoints/last.pt
+- trainer.init_camera_from=/work/runs/r6_cam_pre_s0/0/checkpoints/last.pt
+- eval.noise=[clean,"spatial:graphbev_code","temporal:3"]
+- trainer.threads=1
+- trainer.progress=False

@@ -1,0 +1,5 @@
+- seed=0
+- fusion=camera_only
+- data.seed=100
+- trainer.threads=1
+- trainer.progress=False

@@ -1,0 +1,9 @@
+- preset=bench
+- fusion=concat
+- data.seed=100
+- data.num_val=360
+- eval.noise=[clean,"spatial:graphbev_code"]
+- trainer.init_from=/work/runs/tune3_n_pre/0/checkpoints/last.pt
+- trainer.init_camera_from=/work/runs/r6_cam_pre_s100/0/checkpoints/last.pt
+- trainer.threads=1
+- trainer.progress=false
