@@ -239,7 +239,8 @@ def test_init_camera_from_refuses_a_camera_branch_of_another_shape(concat_model)
     other = build_detector(compose_config([*TINY, "fusion=camera_only", "view_transform.out_channels=16"]))
     before = {k: v.clone() for k, v in concat_model.state_dict().items()}
     with pytest.raises(
-        CheckpointError, match=r"camera branch does not fit this model.*shape mismatches: view_transform\."
+        CheckpointError,
+        match=r"(?s)camera branch does not fit this model.*\n  shape mismatches: view_transform\.",
     ):
         init_camera_from(concat_model, other.state_dict(), "o.pt")
     for k, v in concat_model.state_dict().items():

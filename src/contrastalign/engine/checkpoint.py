@@ -147,37 +147,45 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     return state
 
 
+def _fit_problems(own: dict[str, torch.Tensor], theirs: dict[str, torch.Tensor]) -> list[str]:
+    """Why the state dict ``theirs`` does not load strictly into ``own``: one indented line each
+    for missing keys, unexpected keys and shape mismatches; empty when it fits."""
+    missing = sorted(set(own) - set(theirs))
+    unexpected = sorted(set(theirs) - set(own))
+    shapes = sorted(
+        f"{k}: checkpoint {tuple(theirs[k].shape)} vs model {tuple(own[k].shape)}"
+        for k in set(own) & set(theirs)
+        if tuple(own[k].shape) != tuple(theirs[k].shape)
+    )
+
+    def show(items):
+        if len(items) <= 12:
+            return ", ".join(items)
+        # A whole branch differs (e.g. lidar_only vs concat): name the modules, then examples.
+        groups: dict[str, int] = {}
+        for k in items:
+            top = k.split(".", 1)[0].split(":", 1)[0]
+            groups[top] = groups.get(top, 0) + 1
+        modules = ", ".join(f"{g}.* ({n})" for g, n in groups.items())
+        return f"{modules}; e.g. {', '.join(items[:6])}, ... ({len(items)} in all)"
+
+    return [
+        f"  {name}: {show(items)}"
+        for name, items in (
+            ("missing keys", missing),
+            ("unexpected keys", unexpected),
+            ("shape mismatches", shapes),
+        )
+        if items
+    ]
+
+
 def load_model_state(model: torch.nn.Module, state_dict: dict[str, torch.Tensor], source: str) -> None:
     """Load a state dict strictly, failing with the key diff and shape mismatches."""
-    own = model.state_dict()
-    missing = sorted(set(own) - set(state_dict))
-    unexpected = sorted(set(state_dict) - set(own))
-    shapes = sorted(
-        f"{k}: checkpoint {tuple(state_dict[k].shape)} vs model {tuple(own[k].shape)}"
-        for k in set(own) & set(state_dict)
-        if tuple(own[k].shape) != tuple(state_dict[k].shape)
-    )
-    if missing or unexpected or shapes:
-
-        def show(items):
-            if len(items) <= 12:
-                return ", ".join(items)
-            # A whole branch differs (e.g. lidar_only vs concat): name the modules, then examples.
-            groups: dict[str, int] = {}
-            for k in items:
-                top = k.split(".", 1)[0].split(":", 1)[0]
-                groups[top] = groups.get(top, 0) + 1
-            modules = ", ".join(f"{g}.* ({n})" for g, n in groups.items())
-            return f"{modules}; e.g. {', '.join(items[:6])}, ... ({len(items)} in all)"
-
-        lines = [f"checkpoint {source} does not fit this model (another model variant or config?):"]
-        if missing:
-            lines.append(f"  missing keys: {show(missing)}")
-        if unexpected:
-            lines.append(f"  unexpected keys: {show(unexpected)}")
-        if shapes:
-            lines.append(f"  shape mismatches: {show(shapes)}")
-        raise CheckpointError("\n".join(lines))
+    problems = _fit_problems(model.state_dict(), state_dict)
+    if problems:
+        header = f"checkpoint {source} does not fit this model (another model variant or config?):"
+        raise CheckpointError("\n".join([header, *problems]))
     model.load_state_dict(state_dict, strict=True)
 
 
@@ -241,23 +249,13 @@ def init_camera_from(model: torch.nn.Module, state_dict: dict[str, torch.Tensor]
             f"{'/'.join(CAMERA_BRANCH)} tensors; a lidar_only checkpoint?); pass one of a model with a camera, "
             "e.g. one trained with fusion=camera_only"
         )
-    missing = sorted(set(own) - set(theirs))
-    shapes = sorted(
-        f"{k}: checkpoint {tuple(theirs[k].shape)} vs model {tuple(own[k].shape)}"
-        for k in set(own) & set(theirs)
-        if tuple(own[k].shape) != tuple(theirs[k].shape)
-    )
-    unexpected = sorted(set(theirs) - set(own))
-    if missing or shapes or unexpected:
-        parts = []
-        for name, items in (("missing", missing), ("shape mismatches", shapes), ("unexpected", unexpected)):
-            if items:
-                more = f", ... ({len(items)} in all)" if len(items) > 6 else ""
-                parts.append(f"{name}: {', '.join(items[:6])}{more}")
-        raise CheckpointError(
+    problems = _fit_problems(own, theirs)
+    if problems:
+        header = (
             f"trainer.init_camera_from={source}: its camera branch does not fit this model (another backbone, "
-            f"view transform, image size or depth bins?): " + "; ".join(parts)
+            "view transform, image size or depth bins?):"
         )
+        raise CheckpointError("\n".join([header, *problems]))
     model.load_state_dict(theirs, strict=False)
     return sorted(theirs)
 
