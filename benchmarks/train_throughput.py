@@ -4,6 +4,8 @@ the data loader keeps up.
     .venv/bin/python benchmarks/train_throughput.py                     # demo + bench, 1 and 2 threads
     .venv/bin/python benchmarks/train_throughput.py --quick             # demo, 1 thread, 6 steps
     .venv/bin/python benchmarks/train_throughput.py --presets demo --threads 1 --steps 30 --fusions concat,contrastalign
+    .venv/bin/python benchmarks/train_throughput.py --presets bench --threads 2 \
+        --set 'grid.xbound=[-51.2,51.2,1.6]' --set 'grid.ybound=[-51.2,51.2,1.6]' --out /tmp/grid16.json
 
 Per preset x fusion x ``trainer.threads`` (torch threads of the training process; the data
 workers always run one thread each, ``engine/run.py``), with the preset's ``trainer.num_workers``
@@ -120,6 +122,7 @@ def run_one(preset: str, fusion: str, threads: int, args, cache_root: Path) -> d
         overrides.append(f"trainer.num_workers={args.workers}")
     if args.autocast != "none":
         overrides.append(f"trainer.autocast={args.autocast}")
+    overrides += args.set
     probe = compose_config(overrides)
     cached = bool(probe.data.get("cache_dir")) or args.cache
     if cached:
@@ -156,6 +159,7 @@ def run_one(preset: str, fusion: str, threads: int, args, cache_root: Path) -> d
         "batch_size": int(cfg.trainer.batch_size),
         "autocast": str(cfg.trainer.autocast),
         "cache": "fresh temporary cache (first pass renders, second reads)" if cached else "none",
+        "overrides": list(args.set),
     }
     ctx = run_context(threads)
     loader = {"uncached": time_loader(trainer, total_steps)}
@@ -195,6 +199,13 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--autocast", default="none", help="trainer.autocast: none | bf16 | fp16")
     ap.add_argument("--cache", action="store_true", help="give presets without a cache_dir a fresh cache too")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a Hydra override for every run (repeatable), e.g. --set 'grid.xbound=[-51.2,51.2,1.6]'",
+    )
     ap.add_argument("--quick", action="store_true", help="demo, concat, 1 thread, 6 steps: a smoke run")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
@@ -208,6 +219,7 @@ def main() -> None:
         "what": "training samples/s (real Trainer + DataLoader), StepTimer overhead, loader samples/s alone",
         **machine(torch.device("cpu")),
         "note": "shared 2-core CPU: timings are noisy; each run records the load average around it",
+        "overrides": list(args.set),
         "runs": {},
     }
     with tempfile.TemporaryDirectory(prefix="contrastalign-throughput-") as cache_root:
