@@ -1,0 +1,6 @@
+- seed=0
+- grid.xbound=[-51.2,51.2,1.6]
+- grid.ybound=[-51.2,51.2,1.6]
+- trainer.max_steps=1600
+- trainer.threads=1
+- trainer.progress=False

@@ -1,0 +1,16 @@
+- seed=0
+- data.seed=100
+- data.world.classes.bus.size=[11.5,2.9,3.65]
+- data.world.classes.trailer.size=[11.5,2.9,3.65]
+- data.world.classes.bus.size_std=0.12
+- data.world.classes.trailer.size_std=0.12
+- data.world.classes.truck.size=[6.55,2.65,2.96]
+- data.world.classes.construction_vehicle.size=[6.55,2.65,2.96]
+- data.world.classes.truck.size_std=0.15
+- data.world.classes.construction_vehicle.size_std=0.15
+- data.world.classes.motorcycle.size=[1.9,0.69,1.38]
+- data.world.classes.bicycle.size=[1.9,0.69,1.38]
+- data.world.classes.motorcycle.size_std=0.08
+- data.world.classes.bicycle.size_std=0.08
+- trainer.threads=1
+- trainer.progress=False
