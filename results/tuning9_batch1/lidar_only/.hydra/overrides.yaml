@@ -1,0 +1,10 @@
+- preset=bench
+- fusion=lidar_only
+- data.seed=100
+- trainer.batch_size=1
+- trainer.max_steps=1800
+- data.num_val=720
+- eval.noise=[clean]
+- trainer.init_from=/work/runs/tune3_n_pre/0/checkpoints/last.pt
+- trainer.threads=1
+- trainer.progress=false
