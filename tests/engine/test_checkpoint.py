@@ -16,6 +16,7 @@ from contrastalign.config.compose import compose_config
 from contrastalign.engine.checkpoint import (
     CheckpointError,
     init_camera_from,
+    init_fuser_from_lidar,
     init_model_from,
     load_checkpoint,
     load_model_state,
@@ -245,3 +246,66 @@ def test_init_camera_from_refuses_a_camera_branch_of_another_shape(concat_model)
         init_camera_from(concat_model, other.state_dict(), "o.pt")
     for k, v in concat_model.state_dict().items():
         assert torch.equal(v, before[k]), k
+
+
+@pytest.mark.parametrize("fusion", ["concat", "contrastalign", "graphbev"])
+def test_init_fuser_lidar_starts_the_fused_model_as_the_lidar_only_one(fusion):
+    """trainer.init_fuser=lidar: after init_from and the fuser copy, the fused model's BEV,
+    heatmap and boxes equal the LiDAR-only model's on real synthetic samples (the reference is
+    the LiDAR-only model itself), while BEVFusion's fresh fuser gives another BEV; and a
+    training step then moves the camera weights of the fuser off zero."""
+    from contrastalign.data.collate import collate
+    from contrastalign.data.dataset import build_dataset
+
+    over = list(TINY)
+    torch.manual_seed(1)
+    lidar = build_detector(compose_config([*over, "fusion=lidar_only"])).eval()
+    with torch.no_grad():  # non-trivial BN statistics, so a mismatch could not hide behind them
+        for m in lidar.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.uniform_(-0.5, 0.5)
+                m.running_var.uniform_(0.5, 2.0)
+    cfg = compose_config([*over, f"fusion={fusion}"])
+    torch.manual_seed(2)
+    fused = build_detector(cfg)
+    init_model_from(fused, lidar.state_dict(), "l.pt")
+    batch = collate([build_dataset(cfg, "train")[i] for i in range(2)])
+    fused.eval()
+    with torch.no_grad():
+        fresh_bev = fused(batch)[1]["fused"]
+    span = init_fuser_from_lidar(fused, lidar.state_dict(), "l.pt")
+    c_lidar = lidar.fusion.fuser[0].weight.shape[1]
+    assert span[1] - span[0] == c_lidar
+    with torch.no_grad():
+        want_det, want = lidar(batch)
+        got_det, got = fused(batch)
+    assert not torch.allclose(fresh_bev, want["fused"], atol=1e-3)
+    torch.testing.assert_close(got["fused"], want["fused"], atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(got["heatmap"], want["heatmap"], atol=1e-5, rtol=1e-5)
+    for g, w in zip(got_det, want_det):
+        torch.testing.assert_close(g.boxes, w.boxes, atol=1e-4, rtol=1e-4)
+    weight = fused.fusion.fuser[0].weight
+    outside = torch.ones(weight.shape[1], dtype=torch.bool)
+    outside[span[0] : span[1]] = False
+    assert torch.count_nonzero(weight[:, outside]) == 0
+    fused.train()
+    losses = fused(batch)
+    sum(losses.values()).backward()
+    assert weight.grad[:, : span[0]].abs().sum() > 0  # the camera channels learn from step 1
+
+
+def test_init_fuser_lidar_refuses_a_checkpoint_that_is_not_lidar_only(concat_model):
+    """A concat checkpoint's fuser takes camera channels too: refused with both shapes, and
+    the model is left as it was; so is a model without a LiDAR input."""
+    other = build_detector(compose_config([*TINY, "fusion=concat"]))
+    before = {k: v.clone() for k, v in concat_model.state_dict().items()}
+    with pytest.raises(
+        CheckpointError, match=r"init_fuser=lidar: c.pt's fusion.fuser.0.weight has shape .*fusion=lidar_only"
+    ):
+        init_fuser_from_lidar(concat_model, other.state_dict(), "c.pt")
+    with pytest.raises(CheckpointError, match=r"init_fuser=lidar: x.pt has no fusion.fuser.0.weight"):
+        init_fuser_from_lidar(concat_model, {"w": torch.zeros(1)}, "x.pt")
+    assert all(torch.equal(v, before[k]) for k, v in concat_model.state_dict().items())
+    camera = build_detector(compose_config([*TINY, "fusion=camera_only"]))
+    with pytest.raises(CheckpointError, match=r"this model's fusion has no LiDAR input"):
+        init_fuser_from_lidar(camera, other.state_dict(), "c.pt")

@@ -83,7 +83,10 @@ def train(
     from contrastalign.engine import distributed as du
     from contrastalign.engine.checkpoint import (
         CAMERA_BRANCH,
+        FUSER_CONV,
+        INIT_FUSER,
         init_camera_from,
+        init_fuser_from_lidar,
         init_model_from,
         load_checkpoint,
     )
@@ -123,6 +126,15 @@ def train(
             "train one with `contrastalign-train -cd sweeps -cn lidar_pretrain hydra.sweep.dir=DIR` and pass "
             "trainer.init_from=DIR/0/checkpoints/last.pt (`make sweep NAME=...` runs both stages), "
             "or pass trainer.init_from=null to train from scratch"
+        )
+    if cfg.trainer.init_fuser not in INIT_FUSER:
+        raise ValueError(
+            f"trainer.init_fuser must be one of {list(INIT_FUSER)}, got {cfg.trainer.init_fuser!r}"
+        )
+    if cfg.trainer.init_fuser != "fresh" and not cfg.trainer.init_from:
+        raise ValueError(
+            f"trainer.init_fuser={cfg.trainer.init_fuser} starts the fuser from a LiDAR-only checkpoint and needs "
+            "trainer.init_from=PATH (a fusion=lidar_only run's checkpoints/last.pt); or drop trainer.init_fuser"
         )
     check_knobs(cfg, task_overrides)
     settings = [parse_noise(s, seed=int(cfg.eval.seed)) for s in cfg.eval.noise]
@@ -165,16 +177,29 @@ def train(
         model = build_detector(cfg).to(info.device)
         if init_state is not None:
             report = init_model_from(model, init_state, str(cfg.trainer.init_from))
-            del init_state
             if info.is_main:
                 new_modules = ", ".join(sorted({k.split(".", 1)[0] for k in report["new"]})) or "none"
                 mismatch = f" ({'; '.join(report['shape_mismatch'])})" if report["shape_mismatch"] else ""
                 print(
                     f"trainer.init_from={cfg.trainer.init_from}: {len(report['loaded'])} tensors loaded, "
                     f"{len(report['new'])} new ({new_modules}) and {len(report['shape_mismatch'])} of another "
-                    f"shape{mismatch} keep their fresh init",
+                    f"shape{mismatch} keep their fresh init"
+                    + (
+                        " (the fuser's conv then starts as below)"
+                        if cfg.trainer.init_fuser == "lidar"
+                        else ""
+                    ),
                     flush=True,
                 )
+            if cfg.trainer.init_fuser == "lidar":
+                start, stop = init_fuser_from_lidar(model, init_state, str(cfg.trainer.init_from))
+                if info.is_main:
+                    print(
+                        f"trainer.init_fuser=lidar: {FUSER_CONV} takes the LiDAR-only conv in its input channels "
+                        f"[{start}, {stop}), zeros elsewhere: the model starts as the LiDAR-only one",
+                        flush=True,
+                    )
+            del init_state
         if camera_state is not None:
             loaded = init_camera_from(model, camera_state, str(cfg.trainer.init_camera_from))
             del camera_state

@@ -32,6 +32,11 @@ class TrainerConfig:
     # (BEVFusion's load_from: fusion starts from a LiDAR-only checkpoint). Tensors matching by
     # name and shape are copied; the rest keep their fresh init. A resume takes precedence.
     init_from: str | None = None
+    # How the fuser's first conv starts when init_from leaves it fresh (its input gains the
+    # camera channels): "fresh" keeps the random init (mmcv's non-strict load_from, BEVFusion's
+    # recipe); "lidar" copies a lidar_only checkpoint's conv into the LiDAR input channels and
+    # zeroes the rest, so the fused model starts as the LiDAR-only one (docs/methods.md).
+    init_fuser: str = "fresh"
     # null | a checkpoint of a model with a camera (e.g. fusion=camera_only) whose camera branch
     # (image encoder, view transform) replaces this run's before step 0, after init_from; it must
     # fit exactly. BEVFusion starts its camera backbone from pretrained weights. A resume takes

@@ -35,7 +35,10 @@ __all__ = [
     "load_model_state",
     "init_model_from",
     "init_camera_from",
+    "init_fuser_from_lidar",
     "CAMERA_BRANCH",
+    "INIT_FUSER",
+    "FUSER_CONV",
     "rng_state",
     "set_rng_state",
     "FORMAT_VERSION",
@@ -217,6 +220,55 @@ def init_model_from(
         )
     model.load_state_dict({k: state_dict[k] for k in loaded}, strict=False)
     return {"loaded": loaded, "shape_mismatch": mismatch, "new": new, "unused": unused}
+
+
+# The fuser's first conv (FusionDetector.fusion.fuser = Conv2d -> BN -> ReLU).
+FUSER_CONV = "fusion.fuser.0.weight"
+INIT_FUSER = ("fresh", "lidar")
+
+
+def init_fuser_from_lidar(
+    model: torch.nn.Module, state_dict: dict[str, torch.Tensor], source: str
+) -> tuple[int, int]:
+    """``trainer.init_fuser=lidar``: start the fuser's first conv so that the fused model
+    computes, before its first step, what the LiDAR-only model of ``state_dict`` computes.
+
+    ``init_model_from`` copies every tensor that matches by name and shape, but the fuser's
+    first conv gains the camera (and instance) input channels, so it keeps a fresh init (mmcv's
+    non-strict ``load_from``, BEVFusion's recipe) and the decoder and head it feeds, which were
+    loaded, first see a random mix of their old input. Here the LiDAR-only conv, (out, C_lidar,
+    3, 3), fills the fused conv's LiDAR input channels (``model.fusion.lidar_input``) and every
+    other input channel is zero. The conv has no bias and the BN after it is loaded, so the
+    fused BEV equals the LiDAR-only one at step 0. The zero weights still receive gradients
+    (the input times the upstream gradient), so the camera path grows from step 1, as a
+    zero-initialised branch does. Call it after ``init_model_from``. Returns the channel range.
+    """
+    fusion = getattr(model, "fusion", None)
+    span = getattr(fusion, "lidar_input", None)
+    if span is None:
+        raise CheckpointError(
+            f"trainer.init_fuser=lidar: this model's fusion has no LiDAR input ({type(fusion).__name__}); "
+            "use trainer.init_fuser=fresh"
+        )
+    if FUSER_CONV not in state_dict:
+        raise CheckpointError(
+            f"trainer.init_fuser=lidar: {source} has no {FUSER_CONV}; it needs trainer.init_from to be a "
+            "fusion=lidar_only checkpoint"
+        )
+    own = model.state_dict()[FUSER_CONV]
+    theirs = state_dict[FUSER_CONV]
+    start, stop = span
+    want = (own.shape[0], stop - start, *own.shape[2:])
+    if tuple(theirs.shape) != want:
+        raise CheckpointError(
+            f"trainer.init_fuser=lidar: {source}'s {FUSER_CONV} has shape {tuple(theirs.shape)}, but this "
+            f"model's LiDAR input channels [{start}, {stop}) need {want}: trainer.init_from must be a "
+            "fusion=lidar_only checkpoint with the same LiDAR encoder and fuser width"
+        )
+    weight = torch.zeros_like(own)
+    weight[:, start:stop] = theirs.to(own.dtype)
+    model.load_state_dict({FUSER_CONV: weight}, strict=False)
+    return start, stop
 
 
 # The modules of the camera branch (FusionDetector): what trainer.init_camera_from copies.

@@ -25,6 +25,10 @@ class Fusion(nn.Module, abc.ABC):
     needs_camera: bool = True
     needs_lidar: bool = True
     out_channels: int
+    # The input channels [start, stop) of ``fuser``'s first conv that read the LiDAR BEV as it
+    # is (every fuser here takes ``cat([camera_bev, lidar_bev, ...])``); None without a LiDAR
+    # input. ``trainer.init_fuser=lidar`` copies a LiDAR-only fuser into them.
+    lidar_input: tuple[int, int] | None = None
 
     @abc.abstractmethod
     def forward(self, camera_bev, lidar_bev, batch, targets=None) -> FusionOutput:
@@ -49,6 +53,7 @@ class ConcatFusion(Fusion):
         super().__init__()
         self.out_channels = int(out_channels)
         self.fuser = ConvFuser(camera_channels + lidar_channels, out_channels)
+        self.lidar_input = (int(camera_channels), int(camera_channels) + int(lidar_channels))
 
     def forward(self, camera_bev, lidar_bev, batch, targets=None) -> FusionOutput:
         return FusionOutput(bev=self.fuser(torch.cat([camera_bev, lidar_bev], dim=1)))
@@ -63,6 +68,7 @@ class LidarOnlyFusion(Fusion):
         super().__init__()
         self.out_channels = int(out_channels)
         self.fuser = ConvFuser(lidar_channels, out_channels)
+        self.lidar_input = (0, int(lidar_channels))
 
     def forward(self, camera_bev, lidar_bev, batch, targets=None) -> FusionOutput:
         return FusionOutput(bev=self.fuser(lidar_bev))

@@ -361,6 +361,7 @@ class ContrastAlignFusion(_InstanceBase):
         self.embed_camera = RoIEmbedding(5 * camera_channels, embed_dim, embed_hidden)
         self.value_camera = nn.Linear(5 * camera_channels, instance_channels)
         self.fuser = ConvFuser(camera_channels + lidar_channels + instance_channels + 1, out_channels)
+        self.lidar_input = (int(camera_channels), int(camera_channels) + int(lidar_channels))
 
     def forward(self, camera_bev, lidar_bev, batch, targets=None) -> FusionOutput:
         preds_l = self.lidar_instance(lidar_bev)
@@ -539,6 +540,7 @@ class InstancesOnlyFusion(_InstanceBase):
         self.value_lidar = nn.Linear(5 * lidar_channels, instance_channels)
         self.value_camera = nn.Linear(5 * camera_channels, instance_channels)
         self.fuser = ConvFuser(camera_channels + lidar_channels + 2 * instance_channels, out_channels)
+        self.lidar_input = (int(camera_channels), int(camera_channels) + int(lidar_channels))
 
     def forward(self, camera_bev, lidar_bev, batch, targets=None) -> FusionOutput:
         preds_l = self.lidar_instance(lidar_bev)

@@ -176,6 +176,7 @@ class GraphBEVFusion(Fusion):
             else None
         )
         self.fuser = ConvFuser(int(camera_channels) + int(lidar_channels), self.out_channels)
+        self.lidar_input = (int(camera_channels), int(camera_channels) + int(lidar_channels))
 
     def forward(self, camera_bev, lidar_bev, batch, targets=None) -> FusionOutput:
         if camera_bev.shape[-2:] != lidar_bev.shape[-2:] or camera_bev.shape[0] != lidar_bev.shape[0]:
