@@ -1,0 +1,7 @@
+- preset=bench
+- fusion=lidar_only
+- data.num_val=600
+- eval.noise=[clean]
+- trainer.init_from=/work/runs/s0_pre/0/checkpoints/last.pt
+- trainer.threads=1
+- trainer.progress=false

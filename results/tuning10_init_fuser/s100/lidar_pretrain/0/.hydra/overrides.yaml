@@ -1,0 +1,4 @@
+- seed=0
+- data.seed=100
+- trainer.threads=2
+- trainer.progress=False

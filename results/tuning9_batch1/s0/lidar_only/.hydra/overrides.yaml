@@ -1,0 +1,10 @@
+- preset=bench
+- data.seed=0
+- trainer.batch_size=1
+- trainer.max_steps=1800
+- data.num_val=600
+- trainer.init_from=/work/runs/s0_pre/0/checkpoints/last.pt
+- trainer.threads=1
+- trainer.progress=false
+- fusion=lidar_only
+- eval.noise=[clean]
