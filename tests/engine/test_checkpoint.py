@@ -282,6 +282,7 @@ def test_init_fuser_lidar_starts_the_fused_model_as_the_lidar_only_one(fusion):
     assert not torch.allclose(fresh_bev, want["fused"], atol=1e-3)
     torch.testing.assert_close(got["fused"], want["fused"], atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(got["heatmap"], want["heatmap"], atol=1e-5, rtol=1e-5)
+    assert len(got_det) == len(want_det) == 2  # one Detections per sample: zip cannot drop any
     for g, w in zip(got_det, want_det):
         torch.testing.assert_close(g.boxes, w.boxes, atol=1e-4, rtol=1e-4)
     weight = fused.fusion.fuser[0].weight
