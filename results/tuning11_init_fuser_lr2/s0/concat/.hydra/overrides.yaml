@@ -1,0 +1,9 @@
+- preset=bench
+- fusion=concat
+- trainer.init_fuser=lidar
+- trainer.lr=2e-3
+- eval.noise=[clean,"spatial:graphbev_code"]
+- trainer.threads=1
+- trainer.progress=false
+- data.num_val=600
+- trainer.init_from=/work/runs/s0_pre/0/checkpoints/last.pt

@@ -1,0 +1,10 @@
+- preset=bench
+- fusion=concat
+- trainer.init_fuser=lidar
+- trainer.lr=2e-3
+- eval.noise=[clean,"spatial:graphbev_code"]
+- trainer.threads=1
+- trainer.progress=false
+- data.seed=100
+- data.num_val=720
+- trainer.init_from=/work/runs/s100_pre/0/checkpoints/last.pt
