@@ -1,0 +1,8 @@
+- preset=bench
+- fusion=contrastalign
+- trainer.init_fuser=lidar
+- eval.noise=[clean,"spatial:graphbev_code","temporal:3"]
+- trainer.threads=1
+- trainer.progress=false
+- data.num_val=600
+- trainer.init_from=/work/runs/s0_pre/0/checkpoints/last.pt

@@ -1,0 +1,9 @@
+- preset=bench
+- fusion=contrastalign
+- trainer.init_fuser=lidar
+- eval.noise=[clean,"spatial:graphbev_code","temporal:3"]
+- trainer.threads=1
+- trainer.progress=false
+- data.seed=100
+- data.num_val=720
+- trainer.init_from=/work/runs/s100_pre/0/checkpoints/last.pt
