@@ -200,8 +200,8 @@ def test_orientation_period_and_undefined_errors():
 # --------------------------------------------------------------------------- tie order
 def test_equal_scores_across_samples_go_to_the_later_sample_first():
     # One car GT in sample "b"; one hit in "b" and one miss in the other sample, equal scores.
-    # Samples are taken in token order and ties go to the higher index first (devkit
-    # sorted((v, i))[::-1]), so the prediction of the later-sorting sample comes first.
+    # Samples are taken in the predictions' insertion order and ties go to the higher index
+    # first (devkit sorted((v, i))[::-1]), so the prediction of the later sample comes first.
     gt = {"a": gt_sample([], []), "b": gt_sample([box(0, 10)], [CAR])}
     pr_hit_in_b = {
         "a": pred_sample([box(30, 30)], [0.5], [CAR]),
@@ -215,6 +215,21 @@ def test_equal_scores_across_samples_go_to_the_later_sample_first():
     pr2 = {"a": pred_sample([box(0, 10)], [0.5], [CAR]), "b": pred_sample([box(30, 30)], [0.5], [CAR])}
     r2 = evaluate(gt2, pr2)
     assert r2.ap["car"][2.0] == pytest.approx(ap_from_precision_at(lambda x: 0.5 * x))
+
+
+def test_tie_order_follows_the_predictions_insertion_order_not_the_token_order():
+    # The same two samples, listed "z" then "a" (sorted order is the other way round). With the
+    # hit in "a", listed last, the hit is processed first; listed first, it comes second.
+    gt = {"z": gt_sample([], []), "a": gt_sample([box(0, 10)], [CAR])}
+    hit, miss = pred_sample([box(0, 10)], [0.5], [CAR]), pred_sample([box(30, 30)], [0.5], [CAR])
+    hit_first = ap_from_precision_at(lambda x: 1.0 if x < 1 else 0.5)
+    miss_first = ap_from_precision_at(lambda x: 0.5 * x)
+    assert evaluate(gt, {"z": miss, "a": hit}).ap["car"][2.0] == pytest.approx(hit_first)
+    assert evaluate(gt, {"a": hit, "z": miss}).ap["car"][2.0] == pytest.approx(miss_first)
+    # The ground truth's order plays no part (the devkit matches within a sample only).
+    assert evaluate(dict(reversed(list(gt.items()))), {"z": miss, "a": hit}).ap["car"][2.0] == pytest.approx(
+        hit_first
+    )
 
 
 def test_equal_scores_within_a_sample_go_to_the_later_box_first():
@@ -343,11 +358,12 @@ def test_more_than_500_predictions_per_sample_is_refused():
 
 # --------------------------------------------------------------------------- brute-force reference
 def reference_ap(gt, preds, cls: int, th: float) -> float:
-    """The devkit's AP, as plain loops: one flat list of predictions in sorted-token order,
-    sorted((score, index))[::-1], each matched to the nearest untaken GT of its sample."""
+    """The devkit's AP, as plain loops: one flat list of predictions in the predictions' order
+    (the results file's), sorted((score, index))[::-1], each matched to the nearest untaken GT
+    of its sample."""
     npos = 0
     flat = []
-    for tok in sorted(gt):
+    for tok in preds:
         g = gt[tok]
         keep_g = [
             i
@@ -482,7 +498,7 @@ def test_result_does_not_depend_on_sample_order(scene, rnd):
     rnd.shuffle(keys)
     reordered = evaluate({k: gt[k] for k in keys}, {k: preds[k] for k in reversed(keys)})
     _same_result(evaluate(gt, preds), reordered)
-    # Without tied scores the token names (which fix the processing order) do not matter either.
+    # Without tied scores neither the order nor the token names change anything.
     names = dict(zip(keys, [f"renamed{i}" for i in rnd.sample(range(len(keys)), len(keys))]))
     renamed = evaluate({names[k]: gt[k] for k in keys}, {names[k]: preds[k] for k in keys})
     _same_result(evaluate(gt, preds), renamed, tol=1e-12)

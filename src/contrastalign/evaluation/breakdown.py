@@ -209,7 +209,7 @@ def breakdown_results(
             f"night has no lighting flag for {len(missing)} samples (e.g. {missing[:3]}); "
             "pass one bool per sample token (Sample.night)"
         )
-    tokens = sorted(ground_truth)
+    tokens = list(predictions)  # the metric's sample order (ties follow it, as in the devkit)
     gts = {t: ground_truth[t].validated(t) for t in tokens}
     preds = {t: predictions[t].validated(t, cfg) for t in tokens}
 

@@ -17,9 +17,10 @@ equal the devkit's on real nuScenes, whose LiDAR frame is tilted (docs/evaluatio
 - :class:`SamplePredictions`: ``boxes (K, 9)``, ``scores (K,)``, ``labels (K,)``, optional
   ``attributes (K,)`` (assigned from speed and class, as mmdet3d does, when not given).
 
-Samples are processed in sorted token order, so the result does not depend on the order of
-the mappings (the devkit uses the order of its result file; this only matters for equal
-scores in different samples).
+Samples are processed in the insertion order of the ``predictions`` mapping, and boxes in array
+order within a sample, as the devkit processes its results file (``EvalBoxes`` keeps the file's
+order). The order decides only between predictions of equal score: the later one comes first
+(docs/evaluation.md, "Sample order and ties").
 """
 
 from __future__ import annotations
@@ -607,7 +608,7 @@ class DetectionResult:
 
 @dataclass
 class _Evaluated:
-    """All samples' evaluated boxes, concatenated in sorted-token order."""
+    """All samples' evaluated boxes, concatenated in the order of the predictions mapping."""
 
     gt_sample: np.ndarray  # (G,) sample index
     gt_boxes: np.ndarray  # (G, 9)
@@ -644,7 +645,9 @@ def _collect(
 ) -> _Evaluated:
     check_same_samples(ground_truth, predictions)
     parts: dict[str, list] = {k: [] for k in _Evaluated.__dataclass_fields__}
-    for si, token in enumerate(sorted(ground_truth)):
+    # The devkit's accumulate walks its prediction EvalBoxes in insertion (results-file) order;
+    # the GT order across samples changes nothing (matching stays within a sample).
+    for si, token in enumerate(predictions):
         gt = ground_truth[token]
         pred = predictions[token]
         if not isinstance(gt, SampleGroundTruth):
@@ -814,6 +817,9 @@ def evaluate(
         ground_truth: sample token -> :class:`SampleGroundTruth` (LiDAR frame of that sample).
         predictions: sample token -> :class:`SamplePredictions`; the same tokens as
             ``ground_truth`` (use ``SamplePredictions.empty()`` for a sample without detections).
+            Its insertion order is the devkit's results-file order: between predictions of
+            equal score, the one later in that order (and later in its sample's arrays) is
+            matched first.
         config: metric settings; the devkit's ``detection_cvpr_2019`` by default.
 
     Returns:
