@@ -365,8 +365,10 @@ def test_from_config(synth):
     assert (len(train), train.split, train.num_sweeps) == (4, "train", 2)
     val = NuScenesSource.from_config(cfg.data, "val")  # null and not v1.0-trainval: every scene
     assert len(val) == 5
-    with pytest.raises(ValueError, match="'train', 'val' or 'all'"):
+    with pytest.raises(ValueError, match="split=test is an official split of v1.0-test"):
         NuScenesSource.from_config(cfg.data, "test")
+    with pytest.raises(ValueError, match="split must be one of"):
+        NuScenesSource.from_config(cfg.data, "testing")
 
 
 def test_official_splits_are_the_devkit_lists():

@@ -108,6 +108,9 @@ _REQUIRED_FIELDS: dict[str, tuple[str, ...]] = {
 }
 
 _SPLITS_FILE = "nuscenes_splits.json"
+# The splits ``NuScenesSource.from_config`` takes; the last three name the version they belong to.
+SPLITS = ("train", "val", "all", "test", "mini_train", "mini_val")
+OFFICIAL_ONLY_SPLITS = {"test": "v1.0-test", "mini_train": "v1.0-mini", "mini_val": "v1.0-mini"}
 
 
 class NuScenesMissingError(FileNotFoundError):
@@ -378,12 +381,25 @@ class NuScenesSource:
 
         ``split`` ``"train"``/``"val"`` selects ``cfg.train_scenes``/``cfg.val_scenes``; when
         that is null, v1.0-trainval uses the devkit's official split and any other version
-        uses every scene. ``"all"`` keeps every scene.
+        uses every scene. ``"all"`` keeps every scene. ``"test"`` is the official test split
+        of v1.0-test (no annotations: its samples have no boxes, so only predictions can be
+        made), and ``"mini_train"``/``"mini_val"`` the devkit's lists for v1.0-mini; scenes of
+        those lists that a download lacks are skipped.
         """
-        if split not in ("train", "val", "all"):
-            raise ValueError(f"nuScenes split must be 'train', 'val' or 'all', got {split!r}")
+        if split not in SPLITS:
+            raise ValueError(f"nuScenes split must be one of {list(SPLITS)}, got {split!r}")
         scenes, missing = None, "error"
-        if split != "all":
+        if split in OFFICIAL_ONLY_SPLITS:
+            version = resolve_version(cfg.root, str(cfg.version))
+            want = OFFICIAL_ONLY_SPLITS[split]
+            if version != want:
+                raise ValueError(
+                    f"split={split} is an official split of {want}, but data.version is {version}; "
+                    f"set data.version={want}"
+                    + (" (the test tables hold no annotations)" if split == "test" else "")
+                )
+            scenes, missing = official_split_scenes()[split], "ignore"
+        elif split != "all":
             listed = cfg.train_scenes if split == "train" else cfg.val_scenes
             if listed is not None:
                 scenes = [str(s) for s in listed]
@@ -517,6 +533,66 @@ class NuScenesSource:
         lidar_sd = self._keyframe(s, LIDAR_CHANNEL)
         lidar2ego, ego2global = self._sd_transforms(lidar_sd)
         return self._annotations(s, ego2global @ lidar2ego)
+
+    @property
+    def has_annotations(self) -> bool:
+        """False for a version without annotations (v1.0-test): nothing can be evaluated there."""
+        return len(self._t.records["sample_annotation"]) > 0
+
+    def ground_truth(self, index: int) -> dict[str, np.ndarray]:
+        """Keyframe ``index``'s detection ground truth in the **global** frame, read from the
+        tables alone (no sensor file), as the devkit's ``load_gt`` and ``filter_eval_boxes`` see it:
+
+        - ``boxes`` (M, 9) ``(x, y, z, l, w, h, yaw, vx, vy)``: the annotation's centre, its size
+          ``(w, l, h)`` reordered, the yaw of its rotated x axis (``quaternion_yaw``) and
+          ``box_velocity``'s xy (NaN without neighbours);
+        - ``labels`` (M,), ``attributes`` (M,) (-1 = none), ``num_pts`` (M,) LiDAR + radar points;
+        - ``ego_xy`` (2,): the LIDAR_TOP ego pose's xy (``add_center_dist``);
+        - ``bike_racks`` (R, 7): ``static_object.bicycle_rack`` annotations as yaw-only boxes.
+
+        The keys are ``evaluation.metrics.SampleGroundTruth``'s fields."""
+        s = self._sample(index)
+        t = self._t
+        lidar_sd = self._keyframe(s, LIDAR_CHANNEL)
+        pose = t.get("ego_pose", lidar_sd["ego_pose_token"], f"sample_data {lidar_sd['token']!r}")
+        boxes, labels, attrs, pts, racks = [], [], [], [], []
+        for token in self._anns_of_sample.get(s["token"], []):
+            ann = t.get("sample_annotation", token)
+            ref = f"sample_annotation {token!r}"
+            inst = t.get("instance", ann["instance_token"], ref)
+            category = t.get("category", inst["category_token"], f"instance {inst['token']!r}")["name"]
+            w, l, h = (float(v) for v in ann["size"])
+            R = quat_to_matrix(np.asarray(ann["rotation"], dtype=np.float64))
+            yaw = float(np.arctan2(R[1, 0], R[0, 0]))
+            x, y, z = (float(v) for v in ann["translation"])
+            if category == "static_object.bicycle_rack":
+                racks.append([x, y, z, l, w, h, yaw])
+            cname = CATEGORY_TO_CLASS.get(category)
+            if cname is None:
+                continue
+            if len(ann["attribute_tokens"]) > 1:
+                raise NuScenesFormatError(
+                    f"{ref} has {len(ann['attribute_tokens'])} attribute_tokens; nuScenes detection allows at most one"
+                )
+            vel = self.box_velocity(token)
+            boxes.append([x, y, z, l, w, h, yaw, vel[0], vel[1]])
+            labels.append(CLASS_TO_ID[cname])
+            names = [t.get("attribute", a, ref)["name"] for a in ann["attribute_tokens"]]
+            attrs.append(ATTRIBUTE_TO_ID[names[0]] if names else NO_ATTRIBUTE)
+            pts.append(int(ann["num_lidar_pts"]) + int(ann["num_radar_pts"]))
+        return {
+            "boxes": np.array(boxes, dtype=np.float64).reshape(-1, 9),
+            "labels": np.array(labels, dtype=np.int64),
+            "attributes": np.array(attrs, dtype=np.int64),
+            "num_pts": np.array(pts, dtype=np.int64),
+            "ego_xy": np.asarray(pose["translation"], dtype=np.float64)[:2],
+            "bike_racks": np.array(racks, dtype=np.float64).reshape(-1, 7),
+        }
+
+    def night(self, index: int) -> bool:
+        """Whether keyframe ``index``'s scene description says night (``Sample.night``)."""
+        scene = self._scene_of_sample[self._sample(index)["token"]]
+        return "night" in str(scene["description"]).lower()
 
     def box_velocity(self, annotation_token: str) -> np.ndarray:
         """(3,) global velocity (m/s) of an annotation, as nuscenes-devkit's ``box_velocity``.
@@ -747,7 +823,7 @@ class NuScenesSource:
             timestamp=int(lidar_sd["timestamp"]),
             scene=scene["name"],
             token=s["token"],
-            night="night" in str(scene["description"]).lower(),
+            night="night" in str(scene["description"]).lower(),  # as night()
             image_valid=valid,
         )
 

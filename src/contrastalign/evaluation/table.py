@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["format_metrics_table"]
+__all__ = ["format_metrics_table", "format_class_table"]
 
 
 def _f(x, pct=True):
@@ -31,5 +31,18 @@ def format_metrics_table(metrics: dict) -> str:
         rows.append((f"{name} (skipped)", "", "", ""))
     w = max(len(r[0]) for r in rows)
     lines = [f"{r[0]:<{w}}  {r[1]:>5}  {r[2]:>5}  {r[3]:>5}" for r in rows]
+    lines.insert(1, "-" * len(lines[0]))
+    return "\n".join(lines)
+
+
+def format_class_table(entry: dict) -> str:
+    """One row per class of one setting's entry (``metrics["clean"]``): AP and the five TP
+    errors (AP in percent, errors as they are), then the number of evaluated GT boxes."""
+    cols = ("AP", "ATE", "ASE", "AOE", "AVE", "AAE")
+    rows = [("class", *cols, "GT")]
+    for name, c in entry["per_class"].items():
+        rows.append((name, _f(c["AP"]), *(_f(c[k], pct=False) for k in cols[1:]), str(c["num_gt"])))
+    w = max(len(r[0]) for r in rows)
+    lines = [f"{r[0]:<{w}}  " + "  ".join(f"{v:>5}" for v in r[1:]) for r in rows]
     lines.insert(1, "-" * len(lines[0]))
     return "\n".join(lines)
