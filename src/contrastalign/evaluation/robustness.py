@@ -40,7 +40,7 @@ from contrastalign.engine import distributed as dist_utils
 from contrastalign.evaluation.breakdown import breakdown_metrics
 from contrastalign.evaluation.metrics import SampleGroundTruth, SamplePredictions, evaluate
 
-__all__ = ["predict_split", "evaluate_setting", "run_robustness", "rce", "write_metrics"]
+__all__ = ["predict_split", "gather_results", "evaluate_setting", "run_robustness", "rce", "write_metrics"]
 
 Predictor = Callable[[Batch], tuple[list, dict]]
 
@@ -114,7 +114,9 @@ def predict_split(
     """Run the predictor over (this rank's shard of) samples ``[first_sample, first_sample +
     max_samples)`` of ``dataset`` (to its end when ``max_samples`` is None).
 
-    Returns token -> {"gt": SampleGroundTruth, "pred": SamplePredictions, "night": bool}.
+    Returns token -> {"gt": SampleGroundTruth, "pred": SamplePredictions, "night": bool,
+    "index": int, "lidar2global": (4, 4)}, in dataset order; GT and predictions are in the
+    global frame (``lidar2global`` maps the sample's LiDAR frame there).
     ``on_frame(frame_index, EvalFrame)`` is called for the first ``frames`` samples (rank 0).
     """
     first = int(first_sample)
@@ -143,6 +145,9 @@ def predict_split(
         generator=torch.Generator().manual_seed(0),
     )
     out: dict[str, dict] = {}
+    # The dataset index of each sample, in the order the loader yields them (the sampler does not
+    # shuffle): gathering the ranks' shards restores dataset order with it.
+    order = list(sampler) if sampler is not None else list(range(len(subset)))
     seen = 0
     for batch in tqdm(
         loader, desc=desc, unit="batch", disable=not progress or rk != 0, leave=False, position=1
@@ -157,6 +162,8 @@ def predict_split(
                     boxes=d["boxes"], scores=d["scores"], labels=d["labels"]
                 ).transformed(_lidar2global(meta)),
                 "night": bool(meta["night"]),
+                "index": first + order[seen],
+                "lidar2global": _lidar2global(meta),
             }
             if on_frame is not None and rk == 0 and seen < frames:
                 on_frame(seen, eval_frame(batch, i, d, aux, desc))
@@ -164,11 +171,16 @@ def predict_split(
     return out
 
 
-def _gather(results: dict[str, dict]) -> dict[str, dict]:
+def gather_results(results: dict[str, dict]) -> dict[str, dict]:
+    """Every rank's ``predict_split`` results, merged in dataset order.
+
+    The metric breaks score ties by sample order (the devkit's results-file order), so the
+    shards are put back in the order a single rank would have produced; the sampler's padding
+    duplicates carry identical values and collapse onto one entry."""
     merged: dict[str, dict] = {}
     for part in dist_utils.all_gather_objects(results):
-        merged.update(part)  # padded duplicates carry identical values
-    return merged
+        merged.update(part)
+    return dict(sorted(merged.items(), key=lambda item: item[1].get("index", 0)))
 
 
 def evaluate_setting(results: dict[str, dict], with_breakdown: bool = True) -> dict:
@@ -196,13 +208,18 @@ def run_robustness(
     progress: bool = True,
     split: str = "val",
     dataset_fn: Callable[[Corrupt | None], object] | None = None,
+    on_results: Callable[[NoiseSetting, dict[str, dict]], None] | None = None,
+    score: bool = True,
 ) -> dict:
     """Evaluate ``predictor`` on ``split`` under each setting; returns the metrics.json dict
     (complete on rank 0; other ranks return an empty dict).
 
     ``dataset_fn(corruption)`` builds the evaluation dataset (default: ``build_dataset(cfg, split,
     train=False, corruption=corruption)``); ``cfg`` needs ``eval`` (batch_size, num_workers,
-    max_samples, seed, breakdown)."""
+    max_samples, seed, breakdown). ``on_results(setting, results)`` receives each setting's
+    gathered ``predict_split`` results on rank 0 (e.g. to write a nuScenes results file).
+    ``score=False`` only predicts (a split without annotations): no metric, no RCE; the dict
+    then holds ``skipped`` alone."""
     if not any(s.kind == "clean" for s in settings):
         settings = [NoiseSetting(seed=int(cfg.eval.seed))] + list(settings)
     metrics: dict = {"spatial": {}, "temporal": {}, "RCE": {"spatial": {}, "temporal": {}}, "skipped": {}}
@@ -240,8 +257,12 @@ def run_robustness(
             warnings.warn(f"skipping noise setting {msg}", stacklevel=2)
             metrics["skipped"][setting.name] = str(e)
             continue
-        results = _gather(local)
+        results = gather_results(local)
         if dist_utils.rank() != 0:
+            continue
+        if on_results is not None:
+            on_results(setting, results)
+        if not score:
             continue
         entry = evaluate_setting(results, with_breakdown=bool(cfg.eval.breakdown))
         entry["setting"] = setting.name
@@ -251,6 +272,8 @@ def run_robustness(
             metrics[setting.kind][setting.name] = entry
     if dist_utils.rank() != 0:
         return {}
+    if not score:
+        return {"skipped": metrics["skipped"]}
     clean_map = metrics["clean"]["mAP"]
     graded_names = {s.name for s in settings if s.graded_severity is not None}
     for kind in ("spatial", "temporal"):
