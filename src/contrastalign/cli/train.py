@@ -11,6 +11,7 @@ Output layout (the run directory, ``outputs/<date>/<time>`` or ``multirun/.../<j
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
 import tempfile
@@ -23,6 +24,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from contrastalign.config import register_configs
+from contrastalign.logs import echo
 
 register_configs()
 
@@ -103,6 +105,7 @@ def train(
     from contrastalign.engine.trainer import ResumableSampler, Trainer, check_resumable
     from contrastalign.evaluation.robustness import (
         evaluate_setting,
+        gather_results,
         predict_split,
         run_robustness,
         write_metrics,
@@ -180,7 +183,7 @@ def train(
             if info.is_main:
                 new_modules = ", ".join(sorted({k.split(".", 1)[0] for k in report["new"]})) or "none"
                 mismatch = f" ({'; '.join(report['shape_mismatch'])})" if report["shape_mismatch"] else ""
-                print(
+                echo(
                     f"trainer.init_from={cfg.trainer.init_from}: {len(report['loaded'])} tensors loaded, "
                     f"{len(report['new'])} new ({new_modules}) and {len(report['shape_mismatch'])} of another "
                     f"shape{mismatch} keep their fresh init"
@@ -188,26 +191,23 @@ def train(
                         " (the fuser's conv then starts as below)"
                         if cfg.trainer.init_fuser == "lidar"
                         else ""
-                    ),
-                    flush=True,
+                    )
                 )
             if cfg.trainer.init_fuser == "lidar":
                 start, stop = init_fuser_from_lidar(model, init_state, str(cfg.trainer.init_from))
                 if info.is_main:
-                    print(
+                    echo(
                         f"trainer.init_fuser=lidar: {FUSER_CONV} takes the LiDAR-only conv in its input channels "
-                        f"[{start}, {stop}), zeros elsewhere: the model starts as the LiDAR-only one",
-                        flush=True,
+                        f"[{start}, {stop}), zeros elsewhere: the model starts as the LiDAR-only one"
                     )
             del init_state
         if camera_state is not None:
             loaded = init_camera_from(model, camera_state, str(cfg.trainer.init_camera_from))
             del camera_state
             if info.is_main:
-                print(
+                echo(
                     f"trainer.init_camera_from={cfg.trainer.init_camera_from}: {len(loaded)} tensors of the camera "
-                    f"branch ({', '.join(CAMERA_BRANCH)}) loaded",
-                    flush=True,
+                    f"branch ({', '.join(CAMERA_BRANCH)}) loaded"
                 )
         optimizer = build_optimizer(model, float(cfg.trainer.lr), float(cfg.trainer.weight_decay))
         scheduler = build_scheduler(
@@ -233,9 +233,7 @@ def train(
                 progress=False,
                 desc="val",
             )
-            merged: dict = {}
-            for part in du.all_gather_objects(local):
-                merged.update(part)  # the sampler's padded duplicates carry identical values
+            merged = gather_results(local)  # in dataset order, as one rank would have them
             if not info.is_main:
                 return {}
             m = evaluate_setting(merged, with_breakdown=False)
@@ -307,14 +305,14 @@ def train(
             write_metrics(metrics, out / "metrics.json")
             if logger is not None:
                 logger.log_hparams(_hparams(cfg), _final_metrics(metrics))
-            print("\n" + format_metrics_table(metrics))
-            print(f"\nrun directory : {out}")
-            print(f"metrics       : {out / 'metrics.json'}")
+            echo("\n" + format_metrics_table(metrics))
+            echo(f"\nrun directory : {out}")
+            echo(f"metrics       : {out / 'metrics.json'}")
             if cfg.logger.rerun:
-                print(f"recording     : {out / 'recording.rrd'}   (view: rerun {out / 'recording.rrd'})")
+                echo(f"recording     : {out / 'recording.rrd'}   (view: rerun {out / 'recording.rrd'})")
             if cfg.logger.tensorboard:
-                print(f"tensorboard   : {out / 'tb'}   (view: tensorboard --logdir {out / 'tb'})")
-            print(f"wall time     : {time.perf_counter() - t_start:.0f} s (training {train_s:.0f} s)")
+                echo(f"tensorboard   : {out / 'tb'}   (view: tensorboard --logdir {out / 'tb'})")
+            echo(f"wall time     : {time.perf_counter() - t_start:.0f} s (training {train_s:.0f} s)")
         del trainer
         finished = True
         return metrics
@@ -349,18 +347,20 @@ def _final_metrics(metrics: dict) -> dict:
 def _hydra_main(cfg: DictConfig) -> float | None:
     from contrastalign.engine.checkpoint import CheckpointError
 
+    # Warnings go through the job logging too: on stderr as before, and into train.log.
+    logging.captureWarnings(True)
     try:
         metrics = train(cfg)
     except (FloatingPointError, CheckpointError, FileNotFoundError, OSError, ValueError) as e:
-        print(f"{_prog()}: error: {e}", file=sys.stderr)
+        echo(f"{_prog()}: error: {e}", logging.ERROR)
         sys.exit(1)
     except RuntimeError as e:
         if "DataLoader worker" not in str(e):
             raise
-        print(
+        echo(
             f"{_prog()}: error: a data-loading worker died ({e}); this is most often the kernel's "
             "out-of-memory killer: lower trainer.num_workers or trainer.batch_size",
-            file=sys.stderr,
+            logging.ERROR,
         )
         sys.exit(1)
     # The return value is what Hydra sweepers optimise: the clean mAP.

@@ -17,6 +17,8 @@ defaults:
   - optional preset/data: ${preset}_${data}
   - optional preset/head: ${preset}_${head}
   - optional preset/fusion: ${preset}_${fusion}
+  # What the run prints also goes to <run dir>/train.log (contrastalign/logs.py).
+  - override hydra/job_logging: contrastalign
   - _self_
 
 # ContrastAlign knobs (the fusion configs interpolate them; a fusion that ignores one warns).

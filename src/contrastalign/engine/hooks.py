@@ -18,6 +18,7 @@ from tqdm import tqdm
 
 from contrastalign.engine.checkpoint import rng_state, set_rng_state
 from contrastalign.engine.distributed import broadcast_module_state, broadcast_object
+from contrastalign.logs import echo
 
 if TYPE_CHECKING:
     from contrastalign.engine.trainer import Trainer
@@ -205,12 +206,13 @@ class ProgressHook(Hook):
         elapsed = max(time.perf_counter() - self._t0, 1e-9)
         rate = (t.step - self._step0) * t.last_batch_size * t.dist.world_size / elapsed
         lr = t.optimizer.param_groups[0]["lr"]
-        stream = self.stream if self.stream is not None else sys.stderr
-        print(
+        # Through the job logging (stderr and train.log) in a Hydra run, printed otherwise.
+        echo(
             f"train step {t.step}/{t.max_steps} ({100 * t.step / t.max_steps:.0f}%)  "
             f"loss {t.last_losses.get('loss', float('nan')):.4f}  lr {lr:.3g}  {rate:.2f} samples/s",
-            file=stream,
-            flush=True,
+            logger="contrastalign.progress",
+            stream=self.stream,
+            err=True,
         )
 
     def after_train(self) -> None:
