@@ -16,7 +16,7 @@ from contrastalign.data.sample import Sample
 from contrastalign.data.source import SampleSource
 from contrastalign.data.transforms import SampleTransform
 
-__all__ = ["DetectionDataset", "build_source", "build_dataset"]
+__all__ = ["DetectionDataset", "build_source", "build_transform", "build_dataset"]
 
 # (source, index) -> Sample: e.g. a misalignment corruption (data/misalign.py).
 Corruption = Callable[[SampleSource, int], Sample]
@@ -86,6 +86,13 @@ def build_source(data_cfg, split: str) -> SampleSource:
     raise ValueError(f"unknown data source '{name}'; expected 'synthetic' or 'nuscenes' (data=...)")
 
 
+def build_transform(cfg, train: bool) -> SampleTransform:
+    """The resize/crop (and, in training, augmentation) of the composed config: ``cfg.image`` is
+    the model input size, ``cfg.data.augment`` the augmentation (the evaluation and
+    ``Detector.predict`` use ``train=False``)."""
+    return SampleTransform((cfg.image.height, cfg.image.width), train=train, augment=cfg.data.augment)
+
+
 def build_dataset(
     cfg, split: str, train: bool | None = None, corruption: Corruption | None = None
 ) -> DetectionDataset:
@@ -93,7 +100,7 @@ def build_dataset(
     train = (split == "train") if train is None else train
     source = build_source(cfg.data, split)
     aug = cfg.data.augment
-    transform = SampleTransform((cfg.image.height, cfg.image.width), train=train, augment=aug)
+    transform = build_transform(cfg, train)
     train_corruption = None
     if train and aug.enabled:
         rm = RandomMisalign(

@@ -1,0 +1,182 @@
+"""The Python API: a trained detector from its checkpoint, predictions, the nuScenes results format.
+
+    from contrastalign import load_detector
+    det = load_detector("outputs/.../checkpoints/last.pt")   # model + its config, eval mode, on a device
+    out = det.predict(samples)          # list[Sample] or a Batch -> one Prediction per sample
+    out[0].boxes                        # (K, 9) (x, y, z, l, w, h, yaw, vx, vy), the sample's LiDAR frame
+    out[0].to_global(samples[0])        # the same detections in the nuScenes global frame
+    out[0].to_nuscenes(samples[0])      # its entries of a nuScenes results file
+
+``contrastalign-eval`` builds its model with the same two steps (``detector_config``, then
+``Detector.from_state``) and runs the evaluation with ``Detector`` as the predictor, so a script
+and the CLI see the same model, config and transform.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from contrastalign.data.collate import Batch, collate
+from contrastalign.data.sample import Sample
+from contrastalign.evaluation.metrics import SamplePredictions
+from contrastalign.evaluation.nuscenes_results import results_meta, sample_results
+
+__all__ = ["Prediction", "Detector", "detector_config", "load_detector"]
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """The detections of one sample (NumPy).
+
+    Attributes:
+        token: the sample token.
+        boxes: (K, 9) ``(x, y, z, l, w, h, yaw, vx, vy)``: gravity centre, l along the heading,
+            yaw about +z, velocity in m/s; in ``frame``.
+        scores: (K,) confidences. labels: (K,) ids into ``classes.CLASSES``.
+        frame: ``"lidar"`` (the sample's LiDAR frame, as the model predicts) or ``"global"``.
+    """
+
+    token: str
+    boxes: np.ndarray
+    scores: np.ndarray
+    labels: np.ndarray
+    frame: str = "lidar"
+
+    def _check(self, sample: Sample) -> None:
+        if sample.token != self.token:
+            raise ValueError(
+                f"this prediction is of sample {self.token!r}, not of {sample.token!r}: pass the sample it "
+                "was predicted for (predict returns one Prediction per sample, in order)"
+            )
+
+    def as_metric_input(self) -> SamplePredictions:
+        """The ``SamplePredictions`` of the metric (attributes left to its default rule)."""
+        return SamplePredictions(boxes=self.boxes, scores=self.scores, labels=self.labels)
+
+    def to_global(self, sample: Sample) -> Prediction:
+        """The same detections in the nuScenes global frame (``sample.lidar2global``): centres
+        moved, heading and velocity rotated as ``(a, b, 0)`` (mmdet3d's conversion, and what the
+        evaluation scores)."""
+        self._check(sample)
+        if self.frame == "global":
+            return self
+        moved = self.as_metric_input().transformed(sample.lidar2global)
+        return Prediction(self.token, moved.boxes, self.scores, self.labels, frame="global")
+
+    def to_nuscenes(self, sample: Sample) -> list[dict]:
+        """This sample's entries of a nuScenes results file (global frame, at most 500, with
+        mmdet3d's attribute rule); ``evaluation.nuscenes_results.write_results`` writes a file."""
+        return sample_results(self.token, self.to_global(sample).as_metric_input())
+
+
+def detector_config(checkpoint: str | os.PathLike, overrides: Sequence[str] = ()):
+    """``(state, cfg)``: the checkpoint read with ``weights_only=True`` and the config to run it
+    with, composed as ``contrastalign-eval`` composes it (``cli.evaluate.checkpoint_config``: the
+    training overrides plus ``overrides``; model-changing overrides are refused)."""
+    from contrastalign.cli.evaluate import checkpoint_config
+    from contrastalign.engine.checkpoint import load_checkpoint
+
+    state = load_checkpoint(checkpoint)
+    return state, checkpoint_config(state, str(checkpoint), list(overrides))
+
+
+class Detector:
+    """A trained ``FusionDetector`` in eval mode on ``device``, with the config it runs under.
+
+    Calling it on a ``Batch`` (``det(batch) -> (detections, aux)``) is the predictor the
+    evaluation uses (``evaluation.robustness.run_robustness``); ``predict`` is the friendly form.
+
+    Attributes: ``model``, ``cfg`` (the composed config), ``device``, ``checkpoint`` (path),
+    ``step`` (the training step it was saved at).
+    """
+
+    def __init__(
+        self, model: torch.nn.Module, cfg, device: torch.device, checkpoint: str = "", step: int = -1
+    ):
+        self.model = model.to(device).eval()
+        self.cfg = cfg
+        self.device = device
+        self.checkpoint = str(checkpoint)
+        self.step = int(step)
+        from contrastalign.data.dataset import build_transform
+
+        self.transform = build_transform(cfg, train=False)
+
+    @classmethod
+    def from_state(cls, state: dict, cfg, device: torch.device, checkpoint: str = "") -> Detector:
+        """Build the model ``cfg`` describes and load ``state["model"]`` into it, strictly."""
+        from contrastalign.engine.checkpoint import load_model_state
+        from contrastalign.models.detector import build_detector
+
+        torch.manual_seed(int(cfg.seed))
+        model = build_detector(cfg)
+        load_model_state(model, state["model"], str(checkpoint))
+        return cls(model, cfg, device, checkpoint, int(state.get("step", -1)))
+
+    @torch.no_grad()
+    def __call__(self, batch: Batch):
+        return self.model(batch.to(self.device))
+
+    @property
+    def results_meta(self) -> dict[str, bool]:
+        """The ``meta`` block of a results file for this detector (``use_external``: the image
+        backbone started from pretrained weights)."""
+        fusion = self.model.fusion
+        pretrained = bool(fusion.needs_camera and self.cfg.backbone.get("pretrained"))
+        return results_meta(
+            use_camera=fusion.needs_camera, use_lidar=fusion.needs_lidar, use_external=pretrained
+        )
+
+    def source(self, split: str = "val"):
+        """The data source of this detector's config (``cfg.data``), e.g. to take samples from."""
+        from contrastalign.data.dataset import build_source
+
+        return build_source(self.cfg.data, split)
+
+    def predict(self, samples: Sequence[Sample] | Batch) -> list[Prediction]:
+        """One ``Prediction`` per sample, LiDAR frame, in order.
+
+        Args:
+            samples: ``Sample`` objects as a data source returns them (un-augmented, any image
+                size: each is resized and cropped to the model input as the evaluation does), in
+                chunks of ``eval.batch_size``; or a ``Batch`` already collated from such
+                transformed samples (e.g. from the evaluation's dataset).
+        """
+        if isinstance(samples, Batch):
+            return self._predict_batch(samples)
+        samples = list(samples)
+        if not all(isinstance(s, Sample) for s in samples):
+            raise TypeError("predict takes a list of Sample objects or a Batch")
+        size = max(1, int(self.cfg.eval.batch_size))
+        out: list[Prediction] = []
+        for start in range(0, len(samples), size):
+            chunk = [self.transform(s, None) for s in samples[start : start + size]]
+            out += self._predict_batch(collate(chunk))
+        return out
+
+    def _predict_batch(self, batch: Batch) -> list[Prediction]:
+        detections, _ = self(batch)
+        out = []
+        for meta, det in zip(batch.meta, detections):
+            d = det.numpy()
+            out.append(Prediction(str(meta["token"]), d["boxes"], d["scores"], d["labels"]))
+        return out
+
+
+def load_detector(
+    checkpoint: str | os.PathLike, device: str | torch.device | None = None, overrides: Sequence[str] = ()
+) -> Detector:
+    """A trained detector, ready to predict: the model of ``checkpoint`` with the config it was
+    trained with (plus ``overrides``, as ``contrastalign-eval`` takes them), in eval mode, on
+    ``device`` (default: the config's ``device``, ``auto`` = a GPU when there is one)."""
+    from contrastalign.engine.distributed import resolve_device
+
+    state, cfg = detector_config(Path(checkpoint), overrides)
+    dev = device if isinstance(device, torch.device) else resolve_device(str(device or cfg.device))
+    return Detector.from_state(state, cfg, dev, str(checkpoint))
