@@ -4,8 +4,10 @@ model-changing overrides, truncated checkpoints and a missing argument are refus
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
+from pathlib import Path
 
 import pytest
 from ca_run_helpers import TRAINED_STEPS, assert_informative, describe, run_cli
@@ -53,7 +55,9 @@ def test_noise_group_override_evaluates_clean_plus_that_setting(tmp_path, tiny_r
         "contrastalign-eval", [f"checkpoint={ckpt}", *EVAL, "noise=spatial", "noise.preset=graphbev_code"]
     )
     assert r.returncode == 0, describe(r)
-    default_out = tiny_run[0] / "eval" / "metrics.json"  # next to the run's checkpoints/
+    # The evaluation's own directory under the run's eval/ (next to its checkpoints/).
+    default_out = Path(r.stdout.split("metrics: ", 1)[1].split()[0])
+    assert default_out.parent.parent == tiny_run[0] / "eval" and default_out.name == "metrics.json"
     m = json.loads(default_out.read_text())
     assert m["clean"]["num_samples"] == 4
     assert len(m["spatial"]) == 1 and m["temporal"] == {}
@@ -80,7 +84,7 @@ def test_truncated_checkpoint_is_refused(tmp_path, tiny_run):
     assert r.returncode == 1, describe(r)
     assert f"contrastalign-eval: error: checkpoint {bad} is truncated or corrupt" in r.stderr
     assert "Traceback" not in r.stderr
-    assert not (tmp_path.parent / "eval" / "metrics.json").exists()  # the default out= for tmp_path/best.pt
+    assert not (tmp_path / "eval").exists()  # no evaluation directory for a checkpoint it cannot read
 
 
 @pytest.mark.parametrize(
@@ -164,3 +168,114 @@ def test_trainer_threads_sets_the_evaluations_torch_threads(tmp_path, tiny_run, 
     r = run_cli("contrastalign-eval", args)
     assert r.returncode == 0, describe(r)
     assert json.loads(out.read_text())["run"]["threads"] == threads
+
+
+# --------------------------------------------------------------------------- the record of a run
+def _record_dir(r) -> Path:
+    return Path(r.stdout.split("evaluation record: ", 1)[1].split()[0])
+
+
+def test_each_evaluation_keeps_its_own_record(tmp_path, tiny_run):
+    ckpt = tiny_run[0] / "checkpoints" / "last.pt"
+    first = run_cli("contrastalign-eval", [f"checkpoint={ckpt}", *EVAL, "eval.noise=[clean]"])
+    second = run_cli(
+        "contrastalign-eval", [f"checkpoint={ckpt}", *EVAL, "eval.noise=[clean,spatial:dong2023:1]"]
+    )
+    assert first.returncode == 0 and second.returncode == 0, describe(first) + describe(second)
+    a, b = _record_dir(first), _record_dir(second)
+    assert a != b and a.parent == b.parent == tiny_run[0] / "eval"
+    ma, mb = json.loads((a / "metrics.json").read_text()), json.loads((b / "metrics.json").read_text())
+    assert ma["spatial"] == {} and "dong2023_s1" in mb["spatial"]  # the first was not overwritten
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.load(b / "config.yaml")
+    assert list(cfg.eval.noise) == ["clean", "spatial:dong2023:1"] and cfg.image.height == 64
+    rec = OmegaConf.load(b / "overrides.yaml")
+    assert (
+        "eval.noise=[clean,spatial:dong2023:1]" in rec.overrides
+        and "image.height=64" in rec.checkpoint_overrides
+    )
+    info = json.loads((b / "checkpoint.json").read_text())
+    assert info["path"] == str(ckpt.resolve()) and info["step"] == mb["run"]["step"]
+    assert info["sha256"] == hashlib.sha256(ckpt.read_bytes()).hexdigest()
+    log = (b / "eval.log").read_text()
+    assert "setting" in log and "dong2023_s1" in log  # what it printed
+    # An explicit run_dir that already holds an evaluation is refused.
+    r = run_cli("contrastalign-eval", [f"checkpoint={ckpt}", *EVAL, f"run_dir={b}"], timeout=120)
+    assert r.returncode == 1 and "already holds an evaluation" in r.stderr, describe(r)
+
+
+def test_results_json_scores_as_the_evaluation(tmp_path, tiny_run):
+    """contrastalign-eval results_json=... then contrastalign-score on that file: the same numbers
+    as the evaluation's metrics.json (the file keeps the evaluation's sample order)."""
+    ckpt = tiny_run[0] / "checkpoints" / "last.pt"
+    res = tmp_path / "results.json"
+    args = [f"checkpoint={ckpt}", *EVAL, "eval.noise=[clean,spatial:dong2023:3]", f"results_json={res}"]
+    r = run_cli("contrastalign-eval", args)
+    assert r.returncode == 0, describe(r)
+    evaluated = json.loads((_record_dir(r) / "metrics.json").read_text())
+    noisy = tmp_path / "results.spatial_dong2023_s3.json"
+    assert res.exists() and noisy.exists()
+    doc = json.loads(res.read_text())
+    assert len(doc["results"]) == 4 and set(doc["meta"]) == {
+        "use_camera",
+        "use_lidar",
+        "use_radar",
+        "use_map",
+        "use_external",
+    }
+    for path, entry in ((res, evaluated["clean"]), (noisy, evaluated["spatial"]["dong2023_s3"])):
+        s = run_cli(
+            "contrastalign-score",
+            [
+                f"results_json={path}",
+                "data=synthetic",
+                "data.num_val=4",
+                "image.height=64",
+                "image.width=176",
+            ],
+        )
+        assert s.returncode == 0, describe(s)
+        assert "mAP" in s.stdout and "car" in s.stdout and "AAE" in s.stdout
+        scored = json.loads(path.with_name(f"{path.stem}.metrics.json").read_text())["clean"]
+        assert_informative({"clean": entry})
+        for key in ("mAP", "NDS"):
+            assert scored[key] == pytest.approx(entry[key], abs=1e-12)
+        for c, v in entry["per_class"].items():
+            assert scored["per_class"][c]["AP"] == pytest.approx(v["AP"], abs=1e-12)
+
+
+def test_predictions_only_on_the_test_split(tmp_path, tiny_run, nusc_mini2):
+    """split=test on v1.0-test (mini2 with its annotations removed): a results file, no metrics."""
+    import shutil
+
+    from nusc_copy import copy_nuscenes
+
+    from contrastalign.data.nuscenes import official_split_scenes
+
+    root = copy_nuscenes(nusc_mini2, tmp_path / "nus")
+    shutil.move(root / "v1.0-mini", root / "v1.0-test")
+    for name in ("sample_annotation", "instance"):
+        (root / "v1.0-test" / f"{name}.json").write_text("[]")
+    scenes = json.loads((root / "v1.0-test" / "scene.json").read_text())
+    for sc, name in zip(scenes, official_split_scenes()["test"]):
+        sc["name"] = name
+    (root / "v1.0-test" / "scene.json").write_text(json.dumps(scenes))
+    ckpt = tiny_run[0] / "checkpoints" / "last.pt"
+    data = [
+        "data=nuscenes",
+        f"data.root={root}",
+        "data.version=v1.0-test",
+        "split=test",
+        "eval.noise=[clean]",
+    ]
+    r = run_cli("contrastalign-eval", [f"checkpoint={ckpt}", *EVAL, *data], timeout=200)
+    assert r.returncode == 1 and "pass results_json=PATH" in r.stderr, describe(r)
+    res = tmp_path / "submission.json"
+    r = run_cli(
+        "contrastalign-eval", [f"checkpoint={ckpt}", *EVAL, *data, f"results_json={res}"], timeout=300
+    )
+    assert r.returncode == 0, describe(r)
+    doc = json.loads(res.read_text())
+    assert len(doc["results"]) == 2  # eval.max_samples=4 > the 2 samples
+    assert not (_record_dir(r) / "metrics.json").exists() and (_record_dir(r) / "config.yaml").exists()

@@ -5,8 +5,20 @@
     contrastalign-eval checkpoint=PATH 'eval.noise=[clean,spatial:dong2023:5,temporal:3:lidar]' out=m.json
     torchrun --standalone --nproc_per_node=2 -m contrastalign.cli.evaluate checkpoint=PATH
 
-``checkpoint``, ``out`` (default: ``<run dir>/eval/metrics.json``) and ``split`` (default val) are
-this tool's arguments; every other argument is a Hydra override, applied on top of the overrides
+    contrastalign-eval checkpoint=PATH results_json=results.json     # also the nuScenes results file
+    contrastalign-eval checkpoint=PATH data=nuscenes data.root=/data/nuscenes data.version=v1.0-test \
+        split=test results_json=submission.json                         # predictions only (no annotations)
+
+Every evaluation gets a new directory, ``<training run>/eval/<date>_<time>/`` (``run_dir=DIR``
+to choose it), holding ``metrics.json``, ``config.yaml`` (the resolved config used),
+``overrides.yaml`` (these overrides and the checkpoint's training overrides), ``checkpoint.json``
+(the file read, with its step and SHA-256) and ``eval.log`` (what it printed): a second evaluation
+never overwrites the first. ``checkpoint``, ``out`` (a copy of metrics.json), ``split`` (default
+val; ``test``, ``mini_train`` and ``mini_val`` for nuScenes), ``results_json`` (the clean setting's
+predictions in the nuScenes results format; other settings beside it as
+``<name>.<kind>_<setting>.json``) and ``run_dir`` are this tool's arguments. Several checkpoints:
+one call each (``for c in A B; do contrastalign-eval checkpoint=$c; done``; README, "Why
+contrastalign-eval is not a Hydra app"). Every other argument is a Hydra override, applied on top of the overrides
 the checkpoint was trained with. Overrides that would change the model are refused,
 except the inference-only ``fusion.match_threshold`` and ``fusion.viz_score_threshold``. Where the
 training overrides compose another model today (a default changed since training), the model
@@ -20,16 +32,21 @@ threads, as in training; the count used is recorded in the metrics' ``run.thread
 
 from __future__ import annotations
 
+import hashlib
+import json
+import logging
 import os
 import sys
+from datetime import datetime
 from pathlib import Path
 
 from omegaconf import OmegaConf
 
 from contrastalign.cli import split_args
 from contrastalign.config.compose import ConfigError, compose_config
+from contrastalign.logs import echo
 
-OWN_ARGS = {"checkpoint": None, "out": None, "split": "val"}
+OWN_ARGS = {"checkpoint": None, "out": None, "split": "val", "results_json": None, "run_dir": None}
 
 
 def parse_args(argv: list[str]) -> tuple[dict, list[str]]:
@@ -47,6 +64,10 @@ def checkpoint_config(state: dict, checkpoint: str, overrides: list[str], prog: 
 
     saved = state.get("config", "")
     base = [o for o in state.get("overrides", []) if not o.startswith(("noise", "eval.", "trainer.resume"))]
+    if any(o.split("=", 1)[0].lstrip("+~") == "data" for o in overrides):
+        # Another data source (e.g. a synthetic-world model on nuScenes): the training run's
+        # data.* values belong to its own source's schema.
+        base = [o for o in base if o.split("=", 1)[0].lstrip("+~").split(".", 1)[0] != "data"]
     trained_cfg = compose_config(base)
     cfg = compose_config(base + overrides)
     diff = model_config_diff(OmegaConf.to_yaml(trained_cfg, resolve=True), cfg, ignore=INFERENCE_KEYS)
@@ -137,51 +158,172 @@ def _stored_data(cfg, saved: str, overrides: list[str], checkpoint: str, prog: s
     return cfg
 
 
-def evaluate_checkpoint(
-    checkpoint: str, overrides: list[str], out: str | None = None, split: str = "val"
-) -> dict:
-    import torch
+def eval_run_dir(checkpoint: str | Path, run_dir: str | Path | None = None) -> Path:
+    """A new directory for one evaluation: ``run_dir`` if given (refused if it already holds
+    an evaluation), else ``<training run>/eval/<date>_<time>`` beside the run's ``checkpoints/``
+    (or beside the checkpoint file), with ``_1``, ``_2``, ... appended when that name is taken,
+    so that a second evaluation never overwrites the first."""
+    if run_dir is not None:
+        path = Path(run_dir)
+        if (path / "metrics.json").exists() or (path / "config.yaml").exists():
+            raise OSError(f"run_dir={path} already holds an evaluation; choose a new directory")
+        path.mkdir(parents=True, exist_ok=True)
+        return path
+    ckpt = Path(checkpoint).resolve()
+    base = (ckpt.parent.parent if ckpt.parent.name == "checkpoints" else ckpt.parent) / "eval"
+    stamp = datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
+    base.mkdir(parents=True, exist_ok=True)
+    for n in range(1000):
+        path = base / (stamp if n == 0 else f"{stamp}_{n}")
+        try:
+            path.mkdir()  # atomic: two evaluations started in the same second get two directories
+            return path
+        except FileExistsError:
+            continue
+    raise OSError(f"could not create a new evaluation directory under {base}")
 
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def write_record(run_dir: Path, cfg, state: dict, checkpoint: str, overrides: list[str], own: dict) -> None:
+    """What an evaluation ran: ``config.yaml`` (the resolved config it used),
+    ``overrides.yaml`` (this command's overrides and arguments, and the checkpoint's training
+    overrides they were applied to) and ``checkpoint.json`` (the file read: path, step, size,
+    modification time, SHA-256)."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    record = {
+        "overrides": list(overrides),
+        "arguments": {k: v for k, v in own.items() if v is not None},
+        "checkpoint_overrides": list(state.get("overrides", [])),
+    }
+    (run_dir / "overrides.yaml").write_text(OmegaConf.to_yaml(OmegaConf.create(record)))
+    p = Path(checkpoint).resolve()
+    info = {
+        "path": str(p),
+        "step": int(state.get("step", -1)),
+        "size_bytes": p.stat().st_size,
+        "modified": datetime.fromtimestamp(p.stat().st_mtime).isoformat(timespec="seconds"),
+        "sha256": _sha256(p),
+    }
+    (run_dir / "checkpoint.json").write_text(json.dumps(info, indent=2) + "\n")
+
+
+def results_paths(results_json: str | Path, settings) -> dict[str, Path]:
+    """Where each setting's predictions go: the clean setting at ``results_json``, every other
+    one beside it as ``<stem>.<kind>_<name>.json``."""
+    p = Path(results_json)
+    return {
+        s.name: p if s.kind == "clean" else p.with_name(f"{p.stem}.{s.kind}_{s.name}{p.suffix or '.json'}")
+        for s in settings
+    }
+
+
+def predictions_only(cfg, split: str) -> bool:
+    """True where there is nothing to score: the nuScenes test split (v1.0-test has no annotations)."""
+    if split == "test":
+        return True
+    if str(cfg.data.name) == "nuscenes":
+        from contrastalign.data.nuscenes import resolve_version
+
+        root = Path(str(cfg.data.root)).expanduser()
+        return root.is_dir() and resolve_version(root, str(cfg.data.version)) == "v1.0-test"
+    return False
+
+
+def evaluate_checkpoint(
+    checkpoint: str,
+    overrides: list[str],
+    out: str | None = None,
+    split: str = "val",
+    results_json: str | None = None,
+    run_dir: str | None = None,
+    log_file: bool = False,
+) -> dict:
+    """Evaluate ``checkpoint`` (with ``overrides``) on ``split``, in a new run directory
+    (``eval_run_dir``) holding ``metrics.json`` and the record of the run (``write_record``);
+    ``out`` gets a copy of the metrics, ``results_json`` the nuScenes results file of each
+    setting (``results_paths``). On a split without annotations only the results files are
+    written. ``log_file``: what the evaluation prints also goes to ``<run dir>/eval.log`` (the
+    CLI sets it). Returns the metrics (rank 0; {} on other ranks and without annotations)."""
+    from contrastalign.api import Detector, detector_config
     from contrastalign.data.misalign import noise_from_config, parse_noise
     from contrastalign.engine import distributed as du
-    from contrastalign.engine.checkpoint import load_checkpoint, load_model_state
+    from contrastalign.evaluation.nuscenes_results import write_results
     from contrastalign.evaluation.robustness import run_robustness, write_metrics
     from contrastalign.evaluation.table import format_metrics_table
-    from contrastalign.models.detector import build_detector
 
-    state = load_checkpoint(checkpoint)
-    cfg = checkpoint_config(state, checkpoint, overrides)
+    state, cfg = detector_config(checkpoint, overrides)
+    only_predict = predictions_only(cfg, split)
+    if only_predict and not results_json:
+        raise ValueError(
+            f"split={split} of {cfg.data.get('version', cfg.data.name)} has no annotations, so there is nothing to "
+            "score: pass results_json=PATH to write the predictions (the nuScenes server scores test submissions)"
+        )
     threads = apply_threads(cfg)
     info = du.init_distributed(str(cfg.device))
     finished = False
     try:
-        torch.manual_seed(int(cfg.seed))
-        model = build_detector(cfg)
-        load_model_state(model, state["model"], str(checkpoint))
-        model.to(info.device).eval()
+        record_dir = None
+        if info.is_main:
+            record_dir = eval_run_dir(checkpoint, run_dir)
+            if log_file:
+                from contrastalign.logs import configure
+
+                configure(record_dir / "eval.log")
+            own = {"checkpoint": str(checkpoint), "out": out, "split": split, "results_json": results_json}
+            write_record(record_dir, cfg, state, checkpoint, overrides, own)
+        det = Detector.from_state(state, cfg, info.device, str(checkpoint))
+        del state
         if any(o.split("=", 1)[0] == "noise" for o in overrides):
             settings = [parse_noise("clean", seed=int(cfg.eval.seed)), noise_from_config(cfg.noise)]
         else:
             settings = [parse_noise(s, seed=int(cfg.eval.seed)) for s in cfg.eval.noise]
+        paths = results_paths(results_json, settings) if results_json else {}
+
+        def on_results(setting, results: dict) -> None:
+            # Dataset order, as the metric saw them: the file then scores as the run did.
+            path = write_results(
+                paths[setting.name], {t: r["pred"] for t, r in results.items()}, det.results_meta
+            )
+            echo(f"results ({setting.name}, {len(results)} samples): {path}")
+
         # Redrawn bars only clutter a log file: show them on a terminal only.
         metrics = run_robustness(
-            lambda b: model(b), cfg, settings, info.device, split=split, progress=sys.stderr.isatty()
+            det,
+            cfg,
+            settings,
+            info.device,
+            split=split,
+            progress=sys.stderr.isatty(),
+            on_results=on_results if results_json else None,
+            score=not only_predict,
         )
-        if info.is_main:
-            out_path = (
-                Path(out) if out else Path(checkpoint).resolve().parent.parent / "eval" / "metrics.json"
-            )
+        if info.is_main and not only_predict:
             metrics["run"] = {
                 "checkpoint": str(checkpoint),
-                "step": int(state.get("step", -1)),
+                "step": det.step,
                 "world_size": info.world_size,
                 "threads": threads,
+                "run_dir": str(record_dir),
             }
-            write_metrics(metrics, out_path)
-            print(format_metrics_table(metrics))
-            print(f"\nmetrics: {out_path}")
+            if results_json:
+                metrics["run"]["results_json"] = {k: str(v) for k, v in paths.items()}
+            write_metrics(metrics, record_dir / "metrics.json")
+            if out:
+                write_metrics(metrics, out)
+            echo(format_metrics_table(metrics))
+            echo(f"\nmetrics: {Path(out) if out else record_dir / 'metrics.json'}")
+        if info.is_main:
+            echo(f"evaluation record: {record_dir}")
         finished = True
-        return metrics
+        return metrics if not only_predict else {}
     finally:
         # After a failure, do not wait for ranks that may be blocked in a collective.
         du.destroy(barrier=finished)
@@ -199,12 +341,20 @@ def main(argv: list[str] | None = None) -> int:
     from contrastalign.engine.checkpoint import CheckpointError
 
     try:
-        evaluate_checkpoint(own["checkpoint"], overrides, own["out"], own["split"])
+        evaluate_checkpoint(
+            own["checkpoint"],
+            overrides,
+            own["out"],
+            own["split"],
+            results_json=own["results_json"],
+            run_dir=own["run_dir"],
+            log_file=True,
+        )
     except (ConfigError, CheckpointError, OSError, ValueError) as e:
         prog = "contrastalign-eval"
         if os.environ.get("WORLD_SIZE", "1") != "1":
             prog += f" (rank {os.environ.get('RANK', '?')})"
-        print(f"{prog}: error: {e}", file=sys.stderr)
+        echo(f"{prog}: error: {e}", logging.ERROR)
         return 1
     return 0
 
