@@ -178,3 +178,17 @@ def test_knob_warning_names_knob_and_fusion(tmp_path):
     assert line is not None, describe(r)
     assert "ignored by the chosen fusion" in line and "ConcatFusion" in line
     assert (tmp_path / "metrics.json").is_file()
+
+
+def test_train_log_holds_what_the_run_printed(tiny_run):
+    """train.log (Hydra's job logging) holds the terminal's lines: the final table, the run
+    directory, the progress lines (stderr), each timestamped."""
+    run, r = tiny_run
+    log = (run / "train.log").read_text()
+    printed = [x.strip() for x in (r.stdout + r.stderr).splitlines() if x.strip()]
+    table = [x for x in printed if x.startswith(("clean", "spatial/", "run directory", "metrics ", "wall time"))]
+    progress = [x for x in printed if x.startswith("train step")]
+    assert len(table) >= 4 and progress, printed
+    for line in table + progress:
+        assert line in log, f"{line!r} was printed but is not in train.log"
+    assert log.startswith("[20") and "[contrastalign.progress][INFO] train step" in log
