@@ -14,7 +14,9 @@ predictions in a sample.
 
 When the real frames of nuscenes-mini2 are present (``--mini2``), the devkit's own ``NuScenes``
 and ``load_gt_of_sample_tokens`` also run on them, against our metric in the global frame
-(within ``--tol``) and in the tilted LiDAR frame (within ``--mini2-frame-tol``).
+(within ``--tol``) and in the tilted LiDAR frame (within ``--mini2-frame-tol``). With
+``--results-dir``, the devkit's ``DetectionEval`` also scores the results files this library wrote
+for them (``write_results.py``), against ``contrastalign-score`` (within ``--tol``).
 Exits 1 on any mismatch.
 """
 
@@ -135,6 +137,8 @@ class Scenario:
         self.bike_racks = kw.get("bike_racks", 0)
         self.perfect = kw.get("perfect", False)
         self.no_predictions = kw.get("no_predictions", False)
+        # Token names that sort in the reverse of their insertion order (tie order checks).
+        self.reverse_names = kw.get("reverse_names", False)
 
 
 SCENARIOS = [
@@ -151,7 +155,16 @@ SCENARIOS = [
     Scenario("dense", samples=8, gt_per_sample=60, fp_per_sample=60, duplicates=0.8, centre_noise=(0.2, 1.5)),
     Scenario("no_predictions", no_predictions=True),
     Scenario("sparse", samples=30, gt_per_sample=1, fp_per_sample=1, p_detect=0.5),
+    # Tied scores across samples whose tokens sort in the reverse of the mapping's order: the
+    # devkit breaks the ties by the mapping's (the results file's) order, and so must we.
+    Scenario("ties_unsorted", score_levels=2, duplicates=0.4, reverse_names=True, samples=16),
+    Scenario(
+        "ties_unsorted_3", score_levels=3, duplicates=0.2, reverse_names=True, samples=40, gt_per_sample=6
+    ),
 ]
+# Scenarios that must show that the order matters: evaluated in sorted-token order instead,
+# our metric must disagree with the devkit in at least one draw (else they test nothing).
+ORDER_SENSITIVE = ("ties_unsorted", "ties_unsorted_3")
 
 
 def _rot(theta: float) -> np.ndarray:
@@ -163,6 +176,8 @@ def draw_scenario(sc: Scenario, rng: np.random.Generator):
     """Random samples in their LiDAR frames plus each sample's LiDAR -> global yaw/translation."""
     tokens = [f"{sc.name}-{rng.integers(1 << 40):010x}-{i}" for i in range(sc.samples)]
     rng.shuffle(tokens)
+    if sc.reverse_names:
+        tokens = [f"{sc.name}-{sc.samples - i:04d}" for i in range(sc.samples)]
     pred_classes = set(CLASSES)
     gt_classes = set(CLASSES)
     for _ in range(sc.drop_pred_classes):
@@ -302,7 +317,8 @@ def _to_global(pose, xy: np.ndarray, z: float, yaw: float):
 def to_devkit(samples) -> tuple[EvalBoxes, EvalBoxes, TinyNuScenes]:
     nusc = TinyNuScenes()
     gt_eb, pred_eb = EvalBoxes(), EvalBoxes()
-    for tok in sorted(samples):  # the metric processes samples in sorted-token order
+    # Insertion order, as a results file lists them: both sides take samples in that order.
+    for tok in samples:
         gt, pred, pose = samples[tok]
         theta = pose[0]
         ego_t, _ = _to_global(pose, gt.ego_xy, 0.0, 0.0)
@@ -386,9 +402,10 @@ def _same(a: float, b: float, tol: float) -> bool:
     return abs(a - b) <= tol
 
 
-def compare(samples, tol: float) -> tuple[list[str], int]:
-    ours = evaluate({t: s[0] for t, s in samples.items()}, {t: s[1] for t, s in samples.items()})
-    metrics, md_list = devkit_evaluate(samples)
+def compare(samples, tol: float, ours=None, devkit=None) -> tuple[list[str], int]:
+    if ours is None:
+        ours = evaluate({t: s[0] for t, s in samples.items()}, {t: s[1] for t, s in samples.items()})
+    metrics, md_list = devkit if devkit is not None else devkit_evaluate(samples)
     cfg = metrics.cfg
     bad: list[str] = []
     checked = 0
@@ -653,6 +670,80 @@ def mini2_check(root: Path, seed: int = 0):
     return out
 
 
+def results_file_check(results_dir: Path, root: Path) -> dict[str, list]:
+    """The devkit's own ``DetectionEval`` (constructor included: ``load_prediction``,
+    ``load_gt``, ``add_center_dist``, ``filter_eval_boxes``) on each results file that
+    ``write_results.py`` wrote with this library, against ``contrastalign-score``'s metrics.json of
+    the same file. Returns, per file, the (name, ours, devkit) pairs.
+
+    No official split holds both frames of nuscenes-mini2 (scene-0061 is in mini_train, the other
+    comes from v1.0-trainval), so the devkit's split table is told that mini_train also holds
+    the scenes present; nothing else of the devkit is touched."""
+    import nuscenes.eval.common.loaders as loaders
+    from nuscenes import NuScenes
+    from nuscenes.utils.splits import create_splits_scenes
+
+    nusc = NuScenes(version="v1.0-mini", dataroot=str(root), verbose=False)
+    present = [sc["name"] for sc in nusc.scene]
+
+    def splits(verbose: bool = False):
+        out = create_splits_scenes(verbose)
+        out["mini_train"] = sorted(set(out["mini_train"]) | set(present))
+        return out
+
+    loaders.create_splits_scenes = splits
+    cfg = config_factory("detection_cvpr_2019")
+    out = {}
+    for path in sorted(results_dir.glob("*.json")):
+        if path.name.endswith(".metrics.json"):
+            continue
+        ours = json.loads(path.with_name(f"{path.stem}.metrics.json").read_text())["clean"]
+        with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stderr(io.StringIO()):
+            ev = DetectionEval(nusc, cfg, str(path), "mini_train", output_dir=tmp, verbose=False)
+            metrics, _ = ev.evaluate()
+        abbrev = {
+            "trans_err": "ATE",
+            "scale_err": "ASE",
+            "orient_err": "AOE",
+            "vel_err": "AVE",
+            "attr_err": "AAE",
+        }
+        pairs = [("mAP", ours["mAP"], metrics.mean_ap), ("NDS", ours["NDS"], metrics.nd_score)]
+        for c in CLASSES:
+            pairs.append((f"AP[{c}]", ours["per_class"][c]["AP"], metrics.mean_dist_aps[c]))
+            pairs += [
+                (f"AP[{c}@{th}]", ours["ap_by_threshold"][str(float(th))][c], metrics.get_label_ap(c, th))
+                for th in cfg.dist_ths
+            ]
+            pairs += [
+                (f"TP[{c}.{m}]", ours["per_class"][c][a], metrics.get_label_tp(c, m))
+                for m, a in abbrev.items()
+            ]
+            pairs.append(
+                (
+                    f"num GT {c}",
+                    ours["per_class"][c]["num_gt"],
+                    sum(b.detection_name == c for b in ev.gt_boxes.all),
+                )
+            )
+            pairs.append(
+                (
+                    f"num pred {c}",
+                    ours["per_class"][c]["num_pred"],
+                    sum(b.detection_name == c for b in ev.pred_boxes.all),
+                )
+            )
+        pairs += [(f"mean {m}", ours["tp_errors"][a], metrics.tp_errors[m]) for m, a in abbrev.items()]
+        ties = sum(
+            1
+            for c in CLASSES
+            for scores in [[b.detection_score for b in ev.pred_boxes.all if b.detection_name == c]]
+            if len(scores) != len(set(scores))
+        )
+        out[path.name] = (pairs, len(ev.pred_boxes.sample_tokens), len(ev.pred_boxes.all), ties)
+    return out
+
+
 def _max_diff(pairs) -> float:
     return max(
         (abs(float(a) - float(b)) for _, a, b in pairs if not (math.isnan(a) or math.isnan(b))), default=0.0
@@ -685,6 +776,13 @@ def main() -> int:
         help="bound on the real-data differences when our metric runs in (or from) nuScenes' LiDAR frame, "
         "which is tilted 1-2 degrees against the global xy plane; the global-frame check uses --tol",
     )
+    parser.add_argument(
+        "--results-dir",
+        type=Path,
+        default=None,
+        help="results files written by tools/parity/write_results.py (with their contrastalign-score "
+        "metrics) for the devkit's DetectionEval to score",
+    )
     args = parser.parse_args()
     assert len(DETECTION_NAMES) == len(CLASSES) and tuple(DETECTION_NAMES) == CLASSES, "class order differs"
     assert tuple(ATTRIBUTE_NAMES) == ATTRIBUTES, "attribute names differ from the devkit's"
@@ -693,19 +791,36 @@ def main() -> int:
     failures, total_checks, runs = [], 0, 0
     for si, sc in enumerate(SCENARIOS):
         worst = []
+        sensitive = 0
         for seed in range(args.seeds):
             rng = np.random.default_rng([si, seed])
             samples = draw_scenario(sc, rng)
-            bad, n = compare(samples, args.tol)
+            devkit = devkit_evaluate(samples)
+            bad, n = compare(samples, args.tol, devkit=devkit)
             total_checks += n
             runs += 1
             worst += [f"  [{sc.name} seed={seed}] {b}" for b in bad]
+            if sc.name in ORDER_SENSITIVE:
+                in_sorted = {t: samples[t] for t in sorted(samples)}
+                ours_sorted = evaluate(
+                    {t: s[0] for t, s in in_sorted.items()}, {t: s[1] for t, s in in_sorted.items()}
+                )
+                sensitive += bool(compare(samples, args.tol, ours=ours_sorted, devkit=devkit)[0])
+        if sc.name in ORDER_SENSITIVE and sensitive == 0:
+            worst.append(
+                f"  [{sc.name}] no draw depends on the sample order: the scenario does not test the tie rule"
+            )
         n_gt = sum(len(s[0].boxes) for s in samples.values())
         n_pred = sum(len(s[1].boxes) for s in samples.values())
         status = "ok" if not worst else f"{len(worst)} MISMATCHES"
         print(
             f"{sc.name:16s} {args.seeds} draws (last: {len(samples)} samples, {n_gt} GT, {n_pred} pred): {status}"
         )
+        if sc.name in ORDER_SENSITIVE:
+            print(
+                f"{'':16s} taken in sorted token order instead, ours differs from the devkit in "
+                f"{sensitive}/{args.seeds} draws"
+            )
         failures += worst
     limit_bad = check_box_limit()
     print(f"{'box_limit':16s} 500 accepted, 501 refused by both: {'ok' if not limit_bad else 'MISMATCH'}")
@@ -727,6 +842,24 @@ def main() -> int:
                 f"max |diff| {_max_diff(pairs):.1e} (tol {tol:g}): {status}"
             )
             failures += bad
+        if args.results_dir is not None:
+            files = results_file_check(args.results_dir, args.mini2)
+            if not files:
+                failures.append(f"  [results files] none found in {args.results_dir}")
+            for name, (pairs, n_samples, n_boxes, ties) in files.items():
+                bad = [
+                    f"  [results file {name}] {k}: contrastalign-score {a!r} devkit DetectionEval {b!r}"
+                    for k, a, b in pairs
+                    if not _same(float(a), float(b), args.tol)
+                ]
+                total_checks += len(pairs)
+                status = "ok" if not bad else f"{len(bad)} MISMATCHES"
+                print(
+                    f"{'results file':16s} {name}: {n_samples} samples, {n_boxes} boxes, {ties} classes with tied "
+                    f"scores; DetectionEval vs contrastalign-score, {len(pairs)} values, max |diff| "
+                    f"{_max_diff(pairs):.1e} (tol {args.tol:g}): {status}"
+                )
+                failures += bad
     else:
         print(
             f"{'nuscenes-mini2':16s} skipped: no real frames at {args.mini2} (set CONTRASTALIGN_NUSC_MINI2)"

@@ -42,4 +42,17 @@ if ! venv_ok; then
 fi
 
 export MPLBACKEND=Agg
-exec "$VENV/bin/python" tools/parity/compare.py "$@"
+# Results files written by this library (its own venv, with torch) for the devkit's DetectionEval
+# to score: needs the real frames of nuscenes-mini2 and the main venv (make install).
+MAIN_PY="${MAIN_PY:-.venv/bin/python}"
+MINI2="${CONTRASTALIGN_NUSC_MINI2:-../shared/data/nuscenes-mini2}"
+EXTRA=()
+if [ -d "$MINI2/v1.0-mini" ] && [ -x "$MAIN_PY" ]; then
+    RESULTS_DIR="$(mktemp -d)"
+    trap 'rm -rf "$RESULTS_DIR"' EXIT
+    "$MAIN_PY" tools/parity/write_results.py --mini2 "$MINI2" --out "$RESULTS_DIR" >/dev/null
+    EXTRA=(--results-dir "$RESULTS_DIR")
+else
+    echo "parity: results-file check skipped (needs $MINI2 and $MAIN_PY)"
+fi
+"$VENV/bin/python" tools/parity/compare.py "${EXTRA[@]}" "$@"
