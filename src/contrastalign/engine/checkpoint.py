@@ -1,7 +1,8 @@
 """Atomic, safe checkpoints.
 
 A checkpoint is a ``torch.save``d dict of plain tensors and Python containers only:
-``model``, ``optimizer``, ``scheduler``, ``step``, ``epoch``, ``world_size``, ``rng`` (rank 0's
+``model``, ``optimizer``, ``scheduler``, ``scaler`` (the fp16 ``GradScaler``'s state, empty
+otherwise), ``step``, ``epoch``, ``world_size``, ``rng`` (rank 0's
 torch/NumPy/Python/CUDA states, as tensors and lists) and ``rng_per_rank`` (every rank's),
 ``hooks`` (hook states by hook class name), ``config`` (the resolved config as a YAML string),
 ``overrides`` (the run's command-line overrides), ``format_version``. It is written to a temporary file in the same directory, fsynced, then

@@ -107,7 +107,8 @@ class Trainer:
             epoch (so worker processes see ``dataset.set_epoch``).
         max_steps: total optimiser steps.
         grad_clip: max gradient norm (BEVFusion: 35); 0 disables.
-        autocast_dtype: None, or ``torch.bfloat16`` / ``torch.float16`` for autocast.
+        autocast_dtype: None, or ``torch.bfloat16`` / ``torch.float16`` for autocast; fp16 also
+            scales the loss with a ``torch.amp.GradScaler`` (its state is in the checkpoint).
         dist: the ``DistInfo`` of this process.
         config_yaml: the resolved config, stored in checkpoints.
         overrides: the run's Hydra overrides, stored in checkpoints (``contrastalign-eval`` composes
@@ -150,6 +151,9 @@ class Trainer:
         self.max_steps = int(max_steps)
         self.grad_clip = float(grad_clip)
         self.autocast_dtype = autocast_dtype
+        # fp16 has a narrow range: small gradients underflow to 0 unless the loss is scaled up
+        # first (bf16 keeps fp32's range and needs no scaler). Disabled, it is a pass-through.
+        self.scaler = torch.amp.GradScaler(self.dist.device.type, enabled=autocast_dtype == torch.float16)
         self.logger = logger
         self.config_yaml = config_yaml
         self.overrides = list(overrides or [])
@@ -246,10 +250,13 @@ class Trainer:
                 + "; training stopped, the last good checkpoint is kept (lower the lr or check the data)"
             )
         self.optimizer.zero_grad(set_to_none=True)
-        total.backward()
+        self.scaler.scale(total).backward()
         if self.grad_clip > 0:
+            self.scaler.unscale_(self.optimizer)  # clip the true gradients, not the scaled ones
             torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.grad_clip)
-        self.optimizer.step()
+        # With fp16, a step whose gradients overflowed is skipped and the scale lowered.
+        self.scaler.step(self.optimizer)
+        self.scaler.update()
         self.scheduler.step()
         values["loss"] = float(total.detach())
         self.last_losses = values
@@ -276,6 +283,7 @@ class Trainer:
             "model": self.model.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "scheduler": self.scheduler.state_dict(),
+            "scaler": self.scaler.state_dict(),  # {} unless fp16
             "step": self.step,
             "epoch": self.epoch,
             "world_size": self.dist.world_size,
@@ -301,6 +309,8 @@ class Trainer:
         try:
             self.optimizer.load_state_dict(state["optimizer"])
             self.scheduler.load_state_dict(state["scheduler"])
+            if self.scaler.is_enabled() and state.get("scaler"):
+                self.scaler.load_state_dict(state["scaler"])
         except (ValueError, KeyError) as e:
             raise CheckpointError(f"optimizer/scheduler state in {path} does not fit this run: {e}") from e
         self.step = int(state["step"])
