@@ -10,6 +10,8 @@ from dataclasses import dataclass, field
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
+from contrastalign.config.choices import Arch, BevPool
+
 
 # ---------------------------------------------------------------- backbone/ (image encoder)
 @dataclass
@@ -17,7 +19,7 @@ class BackboneConfig:
     """``models/image_encoder.py:ImageEncoder``: trunk + GeneralizedLSSFPN to one stride."""
 
     _target_: str = "contrastalign.models.image_encoder.ImageEncoder"
-    arch: str = MISSING
+    arch: Arch = MISSING
     # BEVFusion GeneralizedLSSFPN: 256 channels at stride 8 (256 x 704 -> 32 x 88).
     out_channels: int = 256
     stride: int = 8
@@ -31,7 +33,7 @@ class BackboneConfig:
 class TinyBackboneConfig(BackboneConfig):
     """A small ResNet-style CNN for CPU training (not from a paper)."""
 
-    arch: str = "tiny"
+    arch: Arch = Arch.tiny
     out_channels: int = 64
     # Stem width, then one stage per further width at strides 4, 8, 16.
     widths: list[int] = field(default_factory=lambda: [16, 32, 64, 128])
@@ -40,19 +42,19 @@ class TinyBackboneConfig(BackboneConfig):
 
 @dataclass
 class ResNet18BackboneConfig(BackboneConfig):
-    arch: str = "resnet18"
+    arch: Arch = Arch.resnet18
 
 
 @dataclass
 class ResNet50BackboneConfig(BackboneConfig):
-    arch: str = "resnet50"
+    arch: Arch = Arch.resnet50
 
 
 @dataclass
 class SwinTBackboneConfig(BackboneConfig):
     """Swin-T, the paper's camera backbone (BEVFusion swint_v0p075 config values)."""
 
-    arch: str = "swin_t"
+    arch: Arch = Arch.swin_t
     embed_dim: int = 96
     depths: list[int] = field(default_factory=lambda: [2, 2, 6, 2])
     num_heads: list[int] = field(default_factory=lambda: [3, 6, 12, 24])
@@ -85,7 +87,7 @@ class LSSConfig:
     downsample: int = 1
     # fast (cached index_add_) | fused (cached sparse depth x context splat, no volume) |
     # sort_interval (BEVFusion's cumsum trick) | naive (reference)
-    bev_pool: str = "fast"
+    bev_pool: BevPool = BevPool.fast
     # BEVDepth-style LiDAR depth supervision (BEVDepth uses 3.0); 0 = off, as in BEVFusion.
     depth_loss_weight: float = 0.0
 

@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 
 from hydra.core.config_store import ConfigStore
 
+from contrastalign.config.choices import Autocast, InitFuser
+
 
 @dataclass
 class TrainerConfig:
@@ -19,7 +21,7 @@ class TrainerConfig:
     div_factor: float = 10.0
     final_div_factor: float = 1e3
     grad_clip: float = 35.0  # BEVFusion
-    autocast: str = "none"  # none | bf16 | fp16
+    autocast: Autocast = Autocast.none  # none | bf16 | fp16 (fp16 with a GradScaler)
     deterministic: bool = False
     threads: int = 0  # torch threads per process; 0 = leave torch's default
     checkpoint_every: int = 200
@@ -36,7 +38,7 @@ class TrainerConfig:
     # camera channels): "fresh" keeps the random init (mmcv's non-strict load_from, BEVFusion's
     # recipe); "lidar" copies a lidar_only checkpoint's conv into the LiDAR input channels and
     # zeroes the rest, so the fused model starts as the LiDAR-only one (docs/methods.md).
-    init_fuser: str = "fresh"
+    init_fuser: InitFuser = InitFuser.fresh
     # null | a checkpoint of a model with a camera (e.g. fusion=camera_only) whose camera branch
     # (image encoder, view transform) replaces this run's before step 0, after init_from; it must
     # fit exactly. BEVFusion starts its camera backbone from pretrained weights. A resume takes

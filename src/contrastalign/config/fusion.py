@@ -10,6 +10,8 @@ from dataclasses import dataclass, field
 
 from hydra.core.config_store import ConfigStore
 
+from contrastalign.config.choices import InstanceConv, LossForm
+
 
 @dataclass
 class ConcatFusionConfig:
@@ -48,7 +50,7 @@ class ContrastAlignFusionConfig:
     k: int = 8
     temperature: float = 0.1
     loss_weight: float = 0.1
-    loss_form: str = "infonce"
+    loss_form: LossForm = LossForm.infonce
     match_threshold: float = 0.3
     num_proposals: int = 200
     peak_kernel: int = 5
@@ -63,7 +65,7 @@ class ContrastAlignFusionConfig:
     splat_sigma_scale: float = 0.5
     splat_radius_cells: int = 4
     viz_score_threshold: float = 0.1
-    instance_conv: str = "sparse"
+    instance_conv: InstanceConv = InstanceConv.sparse
 
 
 @dataclass
@@ -80,7 +82,7 @@ class InstancesOnlyFusionConfig:
     instance_loss_weight: float = 1.0
     splat_sigma_scale: float = 0.5
     splat_radius_cells: int = 4
-    instance_conv: str = "sparse"
+    instance_conv: InstanceConv = InstanceConv.sparse
 
 
 def register_instances(cs: ConfigStore) -> None:

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from hydra.core.config_store import ConfigStore
 
 from contrastalign.config.camera import LSSConfig
+from contrastalign.config.choices import KnnBackend
 
 
 @dataclass
@@ -35,7 +36,7 @@ class GraphLSSConfig(LSSConfig):
     depthnet_channels: int | None = None
     # Neighbour search: auto (scipy cKDTree for CPU tensors, chunked brute force on GPU) |
     # kdtree | brute. All give the same neighbours (ties broken by point index).
-    knn_backend: str = "auto"
+    knn_backend: KnnBackend = KnnBackend.auto
 
 
 @dataclass

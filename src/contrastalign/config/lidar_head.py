@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
+from contrastalign.config.choices import RadiusRule
+
 
 @dataclass
 class PillarsConfig:
@@ -75,7 +77,9 @@ class TransFusionHeadConfig:
     # Heatmap radius: gaussian_radius(l, w, overlap=0.1), at least 2 (ANCHORS.md).
     gaussian_overlap: float = 0.1
     min_radius: int = 2
-    radius_rule: str = "centerpoint"  # the anchors' formula; "exact" solves the overlap condition
+    radius_rule: RadiusRule = (
+        RadiusRule.centerpoint
+    )  # the anchors' formula; "exact" solves the overlap condition
     code_weights: list[float] = field(default_factory=lambda: [1.0] * 8 + [0.2, 0.2])
     loss_heatmap_weight: float = 1.0
     loss_cls_weight: float = 1.0
@@ -101,7 +105,7 @@ class CenterPointHeadConfig:
     max_boxes: int = 500
     gaussian_overlap: float = 0.1
     min_radius: int = 2
-    radius_rule: str = "centerpoint"
+    radius_rule: RadiusRule = RadiusRule.centerpoint
     code_weights: list[float] = field(default_factory=lambda: [1.0] * 8 + [0.2, 0.2])
     heatmap_alpha: float = 2.0
     heatmap_gamma: float = 4.0

@@ -1,0 +1,128 @@
+"""The choice fields of the structured configs, as ``Enum`` types.
+
+A wrong value then fails at composition, naming the key and listing the allowed values, as a
+wrong key does (``trainer.autocast=fp8``: "Invalid value 'fp8', expected one of [none, bf16,
+fp16]"). Each is a ``StrEnum`` whose members' names are their values, so code that compares a
+value with a string, looks it up in a dict or formats it keeps working, and a stored config
+holds the plain strings. ``tests/config/test_choices.py`` checks every enum against the tuple of
+names that the code which reads it accepts.
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+
+__all__ = [
+    "Choice",
+    "Autocast",
+    "InitFuser",
+    "Arch",
+    "BevPool",
+    "KnnBackend",
+    "LossForm",
+    "InstanceConv",
+    "RadiusRule",
+    "NoiseKind",
+    "SpatialPreset",
+    "RotationMode",
+    "Modality",
+]
+
+
+class Choice(StrEnum):
+    """A config choice: equal to (and hashed as) its string value, shown as that string."""
+
+    def __repr__(self) -> str:
+        return repr(self.value)
+
+
+class Autocast(Choice):
+    """``trainer.autocast``: fp32, or autocast to bf16 / fp16 (fp16 with a GradScaler)."""
+
+    none = "none"
+    bf16 = "bf16"
+    fp16 = "fp16"
+
+
+class InitFuser(Choice):
+    """``trainer.init_fuser`` (engine/checkpoint.py ``INIT_FUSER``)."""
+
+    fresh = "fresh"
+    lidar = "lidar"
+
+
+class Arch(Choice):
+    """``backbone.arch`` (models/image_backbones.py ``BACKBONES``)."""
+
+    tiny = "tiny"
+    resnet18 = "resnet18"
+    resnet50 = "resnet50"
+    swin_t = "swin_t"
+
+
+class BevPool(Choice):
+    """``view_transform.bev_pool`` (models/view_transforms/lss.py ``BEV_POOL_CHOICES``)."""
+
+    fast = "fast"
+    fused = "fused"
+    naive = "naive"
+    sort_interval = "sort_interval"
+
+
+class KnnBackend(Choice):
+    """``view_transform.knn_backend`` of graph_lss (graph_depth.py ``KNN_BACKENDS``)."""
+
+    auto = "auto"
+    kdtree = "kdtree"
+    brute = "brute"
+
+
+class LossForm(Choice):
+    """``fusion.loss_form`` of contrastalign: InfoNCE, or Eq. 10 as printed."""
+
+    infonce = "infonce"
+    eq10 = "eq10"
+
+
+class InstanceConv(Choice):
+    """``fusion.instance_conv`` (fusion/contrastalign.py ``INSTANCE_CONV``)."""
+
+    sparse = "sparse"
+    dense = "dense"
+
+
+class RadiusRule(Choice):
+    """``head.radius_rule`` (heads/targets.py ``RADIUS_RULES``)."""
+
+    centerpoint = "centerpoint"
+    exact = "exact"
+
+
+class NoiseKind(Choice):
+    """``noise.kind`` (data/misalign.py ``KINDS``)."""
+
+    clean = "clean"
+    spatial = "spatial"
+    temporal = "temporal"
+
+
+class SpatialPreset(Choice):
+    """``noise.preset`` (data/misalign.py ``SPATIAL_PRESETS``)."""
+
+    dong2023 = "dong2023"
+    graphbev_code = "graphbev_code"
+    continuous = "continuous"
+
+
+class RotationMode(Choice):
+    """``noise.rotation_mode``: additive noise on the rotation entries, or a rotation vector."""
+
+    entries = "entries"
+    rigid = "rigid"
+
+
+class Modality(Choice):
+    """``noise.modality``: which sensor lags."""
+
+    camera = "camera"
+    lidar = "lidar"
