@@ -80,6 +80,7 @@ def train(
     """
     import torch
 
+    from contrastalign.config.ranges import check_ranges
     from contrastalign.data.dataset import build_dataset
     from contrastalign.data.misalign import parse_noise
     from contrastalign.engine import distributed as du
@@ -139,6 +140,7 @@ def train(
             f"trainer.init_fuser={cfg.trainer.init_fuser} starts the fuser from a LiDAR-only checkpoint and needs "
             "trainer.init_from=PATH (a fusion=lidar_only run's checkpoints/last.pt); or drop trainer.init_fuser"
         )
+    check_ranges(cfg)  # k=-1, tau=2, ...: refused before anything is built
     check_knobs(cfg, task_overrides)
     settings = [parse_noise(s, seed=int(cfg.eval.seed)) for s in cfg.eval.noise]
     threads = int(cfg.trainer.threads) or launcher_threads(_launcher_n_jobs())

@@ -28,10 +28,14 @@ def compose_config(overrides: Sequence[str] = (), config_name: str = "config") -
         GlobalHydra.instance().clear()
     try:
         with initialize_config_module(config_module="contrastalign.conf", version_base="1.3"):
-            return compose(config_name=config_name, overrides=list(overrides))
+            cfg = compose(config_name=config_name, overrides=list(overrides))
     except Exception as e:  # hydra raises several types; all mean "this config is wrong"
         msg = str(e)
         cause = e.__cause__
         if cause is not None and str(cause) not in msg:
             msg = f"{msg}\n{cause}"
         raise ConfigError(f"invalid configuration (overrides: {list(overrides)}):\n{msg}") from e
+    from contrastalign.config.ranges import check_ranges
+
+    check_ranges(cfg)  # values outside their fields' ranges (k=-1, tau=2), named key by key
+    return cfg
