@@ -145,14 +145,14 @@ def test_swin_block_mixes_only_within_its_windows(shift):
 def test_relative_position_index_is_a_bijection_of_offsets():
     w = 5
     attn = WindowAttention(dim=4, window=w, num_heads=1)
-    idx = attn.relative_position_index
+    idx = attn.relative_position_index.view(w * w, w * w)  # stored flat, as torchvision's
     seen: dict[tuple[int, int], int] = {}
     for a in range(w * w):
         for b in range(w * w):
             off = (a // w - b // w, a % w - b % w)
             assert seen.setdefault(off, int(idx[a, b])) == int(idx[a, b])
     assert len(seen) == (2 * w - 1) ** 2 and sorted(seen.values()) == list(range((2 * w - 1) ** 2))
-    assert "relative_position_index" not in attn.state_dict()
+    assert attn.state_dict()["relative_position_index"].shape == (w**4,)  # saved, as torchvision's
 
 
 # ---------------------------------------------------------------- gradients
@@ -248,6 +248,7 @@ def test_backbone_configs_instantiate(option):
     assert isinstance(enc, ImageEncoder) and enc.stride == 8
     assert enc.out_channels == (64 if option == "tiny" else 256)
     if option == "swin_t":
-        blocks = [len(s.blocks) for s in enc.backbone.stages]
-        heads = [s.blocks[0].attn.num_heads for s in enc.backbone.stages]
+        stages = enc.backbone.features[1::2]  # torchvision's layout: stages at odd indices
+        blocks = [len(s) for s in stages]
+        heads = [s[0].attn.num_heads for s in stages]
         assert blocks == [2, 2, 6, 2] and heads == [3, 6, 12, 24] and enc.backbone.out_channels[0] == 96

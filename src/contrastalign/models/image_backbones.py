@@ -12,7 +12,9 @@ pixel). Sizes round up: a level of stride s is (ceil(H / s), ceil(W / s)).
 - ``SwinTransformer``: Swin-T (Liu et al. 2021): patch size 4, embed dim 96, depths
   (2, 2, 6, 2), heads (3, 6, 12, 24), window 7, relative position bias, shifted windows with
   the attention mask, patch merging; a LayerNorm on each output level that is used (the
-  encoder calls ``select_outputs``); levels at strides 4..32.
+  encoder calls ``select_outputs``); levels at strides 4..32. Parameter names follow
+  torchvision's ``swin_t``; ``models/backbone_weights.py`` converts mmdetection's (BEVFusion's
+  nuImages-pretrained backbone), and ``backbone.pretrained`` loads either.
   Feature maps not divisible by the window are padded, and the padded tokens are masked out
   of attention (the reference implementation lets real tokens attend to the zero padding).
 """
@@ -276,9 +278,9 @@ class WindowAttention(nn.Module):
         nn.init.trunc_normal_(self.relative_position_bias_table, std=0.02)
         ij = torch.stack(torch.meshgrid(torch.arange(window), torch.arange(window), indexing="ij")).flatten(1)
         rel = (ij[:, :, None] - ij[:, None, :]).permute(1, 2, 0) + (window - 1)  # (w², w², 2), >= 0
-        # Derived from ``window``, so not saved in checkpoints.
+        # (window^4,) flattened, a saved buffer, as torchvision's (so its state dicts load strictly).
         self.register_buffer(
-            "relative_position_index", rel[..., 0] * (2 * window - 1) + rel[..., 1], persistent=False
+            "relative_position_index", (rel[..., 0] * (2 * window - 1) + rel[..., 1]).flatten()
         )
         self.qkv = nn.Linear(dim, 3 * dim, bias=qkv_bias)
         self.proj = nn.Linear(dim, dim)
@@ -288,7 +290,7 @@ class WindowAttention(nn.Module):
         h = self.num_heads
         qkv = self.qkv(x).view(B, nW, N, 3, h, C // h).permute(3, 0, 1, 4, 2, 5)  # (3, B, nW, h, N, d)
         q, k, v = qkv.unbind(0)
-        bias = self.relative_position_bias_table[self.relative_position_index.view(-1)]
+        bias = self.relative_position_bias_table[self.relative_position_index]
         bias = bias.view(N, N, h).permute(2, 0, 1)  # (h, N, N)
         if mask is not None:
             bias = bias.unsqueeze(0) + mask.unsqueeze(1).to(bias.dtype)  # (nW, h, N, N)
@@ -321,10 +323,13 @@ class SwinBlock(nn.Module):
         self.window, self.shift = window, shift
         self.norm1 = nn.LayerNorm(dim)
         self.attn = WindowAttention(dim, window, num_heads, qkv_bias, attn_drop)
-        self.drop_path = DropPath(drop_path)
+        self.stochastic_depth = DropPath(drop_path)
         self.norm2 = nn.LayerNorm(dim)
         hidden = int(dim * mlp_ratio)
-        self.mlp = nn.Sequential(nn.Linear(dim, hidden), nn.GELU(), nn.Linear(hidden, dim))
+        # torchvision's MLP layout (Linear, GELU, Dropout, Linear, Dropout): mlp.0 and mlp.3.
+        self.mlp = nn.Sequential(
+            nn.Linear(dim, hidden), nn.GELU(), nn.Dropout(0.0), nn.Linear(hidden, dim), nn.Dropout(0.0)
+        )
 
     def forward(self, x: torch.Tensor, H: int, W: int, mask: torch.Tensor | None) -> torch.Tensor:
         B, L, C = x.shape
@@ -338,8 +343,8 @@ class SwinBlock(nn.Module):
         if s:
             y = torch.roll(y, shifts=(s, s), dims=(1, 2))
         y = y[:, :H, :W].reshape(B, L, C)
-        x = x + self.drop_path(y)
-        return x + self.drop_path(self.mlp(self.norm2(x)))
+        x = x + self.stochastic_depth(y)
+        return x + self.stochastic_depth(self.mlp(self.norm2(x)))
 
 
 class PatchMerging(nn.Module):
@@ -359,8 +364,9 @@ class PatchMerging(nn.Module):
         return self.reduction(self.norm(x.reshape(B, -1, 4 * C)))
 
 
-class SwinStage(nn.Module):
-    """``depth`` blocks alternating regular and shifted (by window // 2) windows."""
+class SwinStage(nn.ModuleList):
+    """``depth`` blocks alternating regular and shifted (by window // 2) windows; the blocks are
+    its children ``0 .. depth-1``, as in torchvision's stage ``Sequential``."""
 
     def __init__(
         self,
@@ -373,9 +379,7 @@ class SwinStage(nn.Module):
         drop_paths: Sequence[float],
         attn_drop: float,
     ) -> None:
-        super().__init__()
-        self.window = window
-        self.blocks = nn.ModuleList(
+        super().__init__(
             SwinBlock(
                 dim,
                 num_heads,
@@ -388,18 +392,31 @@ class SwinStage(nn.Module):
             )
             for i in range(depth)
         )
+        self.window = window
 
     def forward(self, x: torch.Tensor, H: int, W: int) -> torch.Tensor:
-        masks = {
-            s: window_attention_mask(H, W, self.window, s, x.device) for s in {b.shift for b in self.blocks}
-        }
-        for blk in self.blocks:
+        masks = {s: window_attention_mask(H, W, self.window, s, x.device) for s in {b.shift for b in self}}
+        for blk in self:
             x = blk(x, H, W, masks[blk.shift])
         return x
 
 
+class _Permute(nn.Module):
+    """(N, C, H, W) -> (N, H, W, C) (torchvision's ``Permute([0, 2, 3, 1])`` in the patch embedding)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x.permute(0, 2, 3, 1)
+
+
 class SwinTransformer(nn.Module):
     """Swin Transformer trunk (defaults: Swin-T, the paper's and BEVFusion's camera backbone).
+
+    Parameter names are torchvision's ``swin_t`` (``features.0`` the patch embedding,
+    ``features.1, 3, 5, 7`` the stages, ``features.2, 4, 6`` the patch mergings, ``norm`` the last
+    stage's LayerNorm), so a torchvision state dict loads; the other levels' output LayerNorms,
+    which torchvision has not, are ``norm0 .. norm2`` (mmdetection's names).
+    ``models/backbone_weights.py`` converts mmdetection's Swin naming (BEVFusion's nuImages
+    backbone) to these names.
 
     forward: (N, 3, H, W) -> one (N, embed_dim 2^i, ceil(H / (patch 2^i)), ...) map per stage,
     each after its own LayerNorm; strides 4, 8, 16, 32 for patch size 4.
@@ -424,25 +441,30 @@ class SwinTransformer(nn.Module):
                 f"backbone.depths {depths} and backbone.num_heads {num_heads} must have equal length"
             )
         self.patch_size = int(patch_size)
-        self.patch_embed = nn.Conv2d(3, embed_dim, self.patch_size, stride=self.patch_size)
-        self.patch_norm = nn.LayerNorm(embed_dim)
+        self.num_stages = len(depths)
+        layers: list[nn.Module] = [
+            nn.Sequential(
+                nn.Conv2d(3, embed_dim, self.patch_size, stride=self.patch_size),
+                _Permute(),
+                nn.LayerNorm(embed_dim),
+            )
+        ]
         # Stochastic depth rises linearly over all blocks (Swin's schedule).
         dpr = torch.linspace(0, drop_path_rate, sum(depths)).tolist()
-        self.stages = nn.ModuleList()
-        self.merges = nn.ModuleList()
-        self.norms = nn.ModuleList()
         self.out_channels: list[int] = []
         dim, k = embed_dim, 0
         for i, (d, h) in enumerate(zip(depths, num_heads)):
-            self.stages.append(
+            layers.append(
                 SwinStage(dim, d, h, int(window_size), mlp_ratio, qkv_bias, dpr[k : k + d], attn_drop_rate)
             )
             k += d
-            self.norms.append(nn.LayerNorm(dim))
             self.out_channels.append(dim)
             if i < len(depths) - 1:
-                self.merges.append(PatchMerging(dim))
+                setattr(self, f"norm{i}", nn.LayerNorm(dim))
+                layers.append(PatchMerging(dim))
                 dim *= 2
+        self.features = nn.Sequential(*layers)
+        self.norm = nn.LayerNorm(dim)
         self.strides = [self.patch_size * 2**i for i in range(len(depths))]
         self.apply(self._init)
 
@@ -456,27 +478,32 @@ class SwinTransformer(nn.Module):
             nn.init.ones_(m.weight)
             nn.init.zeros_(m.bias)
 
+    def output_norm_name(self, level: int) -> str:
+        """The attribute of level ``level``'s output LayerNorm (``norm`` for the last level)."""
+        return "norm" if level == self.num_stages - 1 else f"norm{level}"
+
     def select_outputs(self, levels: Sequence[int]) -> None:
         """Drop the output LayerNorms of levels nobody reads (BEVFusion's ``out_indices``), so
         that every parameter takes part in the loss (DDP refuses unused parameters)."""
         keep = set(int(i) for i in levels)
-        for i in range(len(self.norms)):
+        for i in range(self.num_stages):
             if i not in keep:
-                self.norms[i] = nn.Identity()
+                setattr(self, self.output_norm_name(i), nn.Identity())
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
         p = self.patch_size
         H, W = x.shape[-2:]
         x = F.pad(x, (0, (-W) % p, 0, (-H) % p))
-        x = self.patch_embed(x)
-        N, C, H, W = x.shape
-        x = self.patch_norm(x.flatten(2).transpose(1, 2))  # (N, H*W, C)
+        x = self.features[0](x)  # (N, H, W, C), normalised
+        N, H, W, C = x.shape
+        x = x.reshape(N, H * W, C)
         outs = []
-        for i, stage in enumerate(self.stages):
-            x = stage(x, H, W)
-            outs.append(self.norms[i](x).transpose(1, 2).reshape(N, -1, H, W).contiguous())
-            if i < len(self.merges):
-                x = self.merges[i](x, H, W)
+        for i in range(self.num_stages):
+            x = self.features[2 * i + 1](x, H, W)
+            norm = getattr(self, self.output_norm_name(i))
+            outs.append(norm(x).transpose(1, 2).reshape(N, -1, H, W).contiguous())
+            if i < self.num_stages - 1:
+                x = self.features[2 * i + 2](x, H, W)
                 H, W = (H + 1) // 2, (W + 1) // 2
         return outs
 

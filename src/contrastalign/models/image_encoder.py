@@ -6,8 +6,11 @@ mean/std inside the module, so pretrained weights see what they were trained on.
 
 ``pretrained=PATH`` loads a local state dict of the backbone trunk (the ``backbone``
 submodule, not the neck) with ``torch.load(PATH, weights_only=True)``. A checkpoint holding the
-weights under a ``state_dict`` or ``model`` key is unwrapped. Shape mismatches always fail;
-missing and unexpected keys fail unless ``strict=False``, which warns and lists them.
+weights under a ``state_dict`` or ``model`` key is unwrapped. For Swin-T, torchvision's
+``swin_t`` names load as they are and mmdetection's (BEVFusion's nuImages backbone, also inside
+a detector checkpoint) are converted (``models/backbone_weights.py``); keys the trunk does not
+use are named in a warning. Shape mismatches always fail; missing and unexpected keys fail
+unless ``strict=False``, which warns and lists them.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from contrastalign.models.backbone_weights import adapt_pretrained
 from contrastalign.models.image_backbones import build_backbone
 from contrastalign.models.necks import GeneralizedLSSFPN
 
@@ -58,8 +62,11 @@ def load_pretrained(
             state = state[wrapper]
     if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
         raise PretrainedWeightsError(f"{what}: {str(p)!r} does not hold a state dict of tensors")
+    # Published naming (mmdetection's Swin) -> this library's; unused keys are named below.
+    state, leftovers, may_be_missing, fmt = adapt_pretrained(module, state)
     own = module.state_dict()
-    missing = sorted(set(own) - set(state))
+    kept_init = sorted(may_be_missing - set(state))
+    missing = sorted(set(own) - set(state) - may_be_missing)
     unexpected = sorted(set(state) - set(own))
     mismatched = sorted(
         f"{k}: file {tuple(state[k].shape)} vs model {tuple(own[k].shape)}"
@@ -83,6 +90,13 @@ def load_pretrained(
             f"{what}: loading {str(p)!r} with strict=false:\n"
             + (_listing("missing keys (left as initialised)", missing) if missing else "")
             + (_listing("unexpected keys (ignored)", unexpected) if unexpected else ""),
+            stacklevel=2,
+        )
+    if leftovers or kept_init:
+        warnings.warn(
+            f"{what}: loaded {str(p)!r} ({fmt} names):\n"
+            + (_listing("not used (in the file, not in the model)", leftovers) if leftovers else "")
+            + (_listing(f"kept at their initialisation ({fmt} has none)", kept_init) if kept_init else ""),
             stacklevel=2,
         )
     module.load_state_dict({k: v for k, v in state.items() if k in own}, strict=False)
