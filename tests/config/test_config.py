@@ -88,3 +88,11 @@ def test_conf_ships_in_the_wheel(tmp_path):
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "nuscenes"
+
+
+def test_nuscenes_preset_accumulates_bevfusions_nine_sweeps():
+    from contrastalign.config.compose import compose_config as compose
+
+    assert compose(["preset=nuscenes", "data=nuscenes", "data.root=/x"]).data.num_sweeps == 9
+    assert compose(["data=nuscenes", "data.root=/x"]).data.num_sweeps == 0  # the reader's default
+    assert "num_sweeps" not in compose(["preset=nuscenes"]).data  # the synthetic world has none
