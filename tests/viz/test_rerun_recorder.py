@@ -56,3 +56,43 @@ def test_pinhole_of_augmented_image():
     expected = R[:2, :2] @ uv + t[:2]
     got = P @ x
     np.testing.assert_allclose(got[:2] / got[2], expected)
+
+
+def _timeline_values(path, entity: str, timeline: str) -> list:
+    import rerun.chunk as rc
+
+    vals = []
+    for chunk in rc.RrdReader(str(path)).stream():
+        rb = chunk.to_record_batch()
+        if chunk.entity_path == entity and timeline in rb.schema.names:
+            vals += rb.column(timeline).to_pylist()
+    return vals
+
+
+def test_nuscenes_frames_sit_on_a_timestamp_timeline(tmp_path, nusc_mini2):
+    from contrastalign.data.nuscenes import NuScenesSource
+
+    src = NuScenesSource(nusc_mini2, "v1.0-mini")
+    path = tmp_path / "n.rrd"
+    rec = RerunRecorder(path)
+    for i in range(len(src)):
+        rec.log_sample(src[i], frame=i)
+    rec.close()
+    got = _timeline_values(path, "/world/lidar", "timestamp")
+    want = [np.datetime64(int(src[i].timestamp), "us") for i in range(len(src))]
+    assert [np.datetime64(v, "us") for v in got] == want
+    assert all(np.datetime64("2018-01-01") < w < np.datetime64("2019-01-01") for w in want)  # nuScenes' 2018 drives
+
+
+def test_blueprint_shows_train_val_and_eval_scalars(tmp_path):
+    import rerun.chunk as rc
+
+    path = tmp_path / "b.rrd"
+    RerunRecorder(path).close()
+    reader = rc.RrdReader(str(path))
+    origins = set()
+    for chunk in reader.stream(store=reader.blueprints()[0]):
+        rb = chunk.to_record_batch()
+        if "ViewBlueprint:space_origin" in rb.schema.names:
+            origins.update(o for row in rb.column("ViewBlueprint:space_origin").to_pylist() for o in (row or []))
+    assert {"train", "val", "eval", "world", "bev/fused"} <= origins

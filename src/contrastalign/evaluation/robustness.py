@@ -85,6 +85,7 @@ def eval_frame(batch: Batch, i: int, det: dict, aux: dict, setting: str) -> dict
         "pred_scores": det["scores"],
         "pred_labels": det["labels"],
         "setting": setting,
+        "timestamp": int(batch.meta[i]["timestamp"]),
         "bev": {
             k: aux[k][i].detach().float().cpu().numpy()
             for k in ("camera", "lidar", "fused", "heatmap")

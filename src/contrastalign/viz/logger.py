@@ -20,7 +20,8 @@ class EvalFrame(dict):
     (6, 4, 4) as the model was told; ``post_rot`` (6, 3, 3); ``post_trans`` (6, 3); ``lidar_aug``
     (4, 4); ``gt_boxes`` (M, 9); ``gt_labels`` (M,); ``pred_boxes`` (K, 9); ``pred_scores`` (K,);
     ``pred_labels`` (K,); ``bev`` dict name -> (C, H, W) or (H, W); ``instances`` (optional) the
-    fusion's viz dict for this sample; ``setting`` the noise setting name.
+    fusion's viz dict for this sample; ``setting`` the noise setting name; ``timestamp`` the
+    sample's ``Sample.timestamp`` (µs).
     """
 
 

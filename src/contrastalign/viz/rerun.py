@@ -14,7 +14,9 @@ Entity layout (fixed; tests and the default blueprint rely on it):
                                 final metrics, at the last training step); periodic validation
                                 metrics go to ``val/<metric>``
 
-Timelines: ``step`` (training) and ``frame`` (evaluation frames).
+Timelines: ``step`` (training), ``frame`` (evaluation frames) and ``timestamp``, each frame's
+``Sample.timestamp`` (the LiDAR capture time, µs since the epoch for nuScenes; the synthetic
+world's clock starts at 0), so real frames sit at their time of day.
 """
 
 from __future__ import annotations
@@ -31,7 +33,8 @@ __all__ = ["RerunRecorder", "RerunLogger", "default_blueprint", "camera_image_fr
 
 
 def default_blueprint(cam_names=CAMERAS, bev_names=("camera", "lidar", "fused", "heatmap")) -> rrb.Blueprint:
-    """3-D view of the LiDAR frame, the 6 cameras with boxes projected, BEV maps, loss curves."""
+    """3-D view of the LiDAR frame, the 6 cameras with boxes projected, BEV maps, and the
+    ``train/`` losses, ``val/`` periodic metrics and ``eval/`` final metrics as time series."""
     cams = [
         rrb.Spatial2DView(origin=f"world/cams/{c}", name=c, contents=["$origin/**", "world/**"])
         for c in cam_names
@@ -46,7 +49,11 @@ def default_blueprint(cam_names=CAMERAS, bev_names=("camera", "lidar", "fused", 
             ),
             rrb.Horizontal(
                 rrb.Grid(*bevs, grid_columns=4),
-                rrb.TimeSeriesView(origin="train", name="losses"),
+                rrb.Vertical(
+                    rrb.TimeSeriesView(origin="train", name="losses"),
+                    rrb.TimeSeriesView(origin="val", name="validation (periodic)"),
+                    rrb.TimeSeriesView(origin="eval", name="final metrics"),
+                ),
                 column_shares=[2, 1],
             ),
             row_shares=[3, 2],
@@ -106,9 +113,13 @@ class RerunRecorder:
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
 
     # ------------------------------------------------------------------ time
-    def set_frame(self, frame: int) -> None:
+    def set_frame(self, frame: int, timestamp_us: int | None = None) -> None:
+        """Evaluation frame ``frame``; with ``timestamp_us`` (``Sample.timestamp``) also on the
+        ``timestamp`` timeline."""
         self.rec.reset_time()
         self.rec.set_time("frame", sequence=int(frame))
+        if timestamp_us is not None:
+            self.rec.set_time("timestamp", timestamp=np.datetime64(int(timestamp_us), "us"))
 
     def set_step(self, step: int) -> None:
         self.rec.reset_time()
@@ -179,7 +190,7 @@ class RerunRecorder:
 
     def log_sample(self, sample, frame: int) -> None:
         """Everything a ``Sample`` holds: points, the 6 cameras, GT boxes."""
-        self.set_frame(frame)
+        self.set_frame(frame, sample.timestamp)
         self.log_points(sample.points)
         self.log_cameras(
             sample.images,
@@ -289,7 +300,7 @@ class RerunLogger:
         if frame >= self.max_frames:
             return
         r = self.recorder
-        r.set_frame(frame)
+        r.set_frame(frame, data.get("timestamp"))
         r.log_points(data["points"])
         r.log_cameras(
             data["images"],
