@@ -8,6 +8,10 @@ PY := $(VENV)/bin/python
 PIP := $(PY) -m pip
 # The local CPU wheel of PyTorch. A loose `torch` pulls a multi-GB CUDA build: keep this pin.
 TORCH_PIN := torch==2.13.0
+# Where pip finds that torch. Empty: pip's own configuration (here, the local wheel). On an
+# ordinary Linux machine PyPI's torch==2.13.0 is a CUDA build; for the CPU build:
+#   make install TORCH_INDEX=https://download.pytorch.org/whl/cpu
+TORCH_INDEX ?=
 NAME ?= robustness
 DEMO_ARGS ?=
 # make sweep: stage 1, the LiDAR-only model (sweeps/lidar_pretrain.yaml) under $(PRETRAIN_DIR),
@@ -25,7 +29,7 @@ install: $(VENV)/.installed
 
 $(VENV)/.installed: pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
-	$(PIP) install -q $(TORCH_PIN)
+	$(PIP) install -q $(TORCH_PIN)$(if $(TORCH_INDEX), --index-url $(TORCH_INDEX))
 	$(PIP) install -q -e ".[dev,launchers]"
 	$(VENV)/bin/rerun analytics disable >/dev/null 2>&1 || true
 	touch $@

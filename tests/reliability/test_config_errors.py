@@ -173,3 +173,17 @@ def test_launcher_threads_split_the_cores():
     assert launcher_threads(8, 2) == 1  # never 0 threads
     assert launcher_threads(-1, 4) == 1  # joblib -1: all cores, one job each
     assert launcher_threads(-2, 4) == 1  # -2: 3 jobs on 4 cores
+
+
+def test_sweeps_run_from_any_directory_with_an_installed_package(tmp_path):
+    """The README's path for a pip-installed package: -cd to a sweeps folder outside the working
+    directory; the sweep composes from the installed package's config."""
+    import shutil
+
+    copy = tmp_path / "my_sweeps"
+    shutil.copytree(SWEEPS, copy)
+    work = tmp_path / "work"
+    work.mkdir()
+    r = run_cli("contrastalign-train", ["-cd", str(copy), "-cn", "tau", "--cfg", "job"], cwd=work, timeout=120)
+    assert r.returncode == 0, describe(r)
+    assert "contrastalign.models.fusion.contrastalign.ContrastAlignFusion" in r.stdout and "num_train: 800" in r.stdout

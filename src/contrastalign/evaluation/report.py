@@ -77,10 +77,12 @@ class Run:
 
 
 def _parse_overrides(path: Path) -> dict[str, str]:
-    """``.hydra/overrides.yaml`` is a YAML list of ``key=value`` strings."""
-    import yaml
+    """``.hydra/overrides.yaml`` is a YAML list of ``key=value`` strings (read with OmegaConf,
+    a declared dependency, rather than PyYAML, which only comes with it)."""
+    from omegaconf import ListConfig, OmegaConf
 
-    items = yaml.safe_load(path.read_text()) or []
+    loaded = OmegaConf.load(path)
+    items = OmegaConf.to_container(loaded) if isinstance(loaded, ListConfig) else []
     out = {}
     for item in items:
         key, _, value = str(item).partition("=")
