@@ -101,7 +101,9 @@ def test_scoring_the_file_is_scoring_the_predictions(tmp_path):
         preds[t] = p
         gt_boxes = p.boxes[:12].copy()
         gt_boxes[:, :2] += rng.normal(0, 0.8, (12, 2))
-        gts[t] = SampleGroundTruth(gt_boxes, p.labels[:12], np.full(12, -1), np.ones(12, int), [1000.0, -2000.0])
+        gts[t] = SampleGroundTruth(
+            gt_boxes, p.labels[:12], np.full(12, -1), np.ones(12, int), [1000.0, -2000.0]
+        )
     _, back = read_results(write_results(tmp_path / "r.json", preds, META))
     a, b = evaluate(gts, preds).to_dict(), evaluate(gts, back).to_dict()
     assert a["mAP"] > 0.05
@@ -156,14 +158,18 @@ def test_malformed_boxes_are_named(tmp_path, change, message):
 
 def test_malformed_files_are_named(tmp_path):
     with pytest.raises(ResultsFormatError, match="lacks \\['attribute_name'\\]"):
-        read_results(_write(tmp_path / "r.json", {"a": [{k: v for k, v in GOOD.items() if k != "attribute_name"}]}))
+        read_results(
+            _write(tmp_path / "r.json", {"a": [{k: v for k, v in GOOD.items() if k != "attribute_name"}]})
+        )
     with pytest.raises(ResultsFormatError, match="needs a 'meta' object"):
         (tmp_path / "m.json").write_text(json.dumps({"results": {}}))
         read_results(tmp_path / "m.json")
     with pytest.raises(ResultsFormatError, match="not valid JSON"):
         (tmp_path / "j.json").write_text("{")
         read_results(tmp_path / "j.json")
-    with pytest.raises(ResultsFormatError, match="501 boxes, the nuScenes detection benchmark allows at most 500"):
+    with pytest.raises(
+        ResultsFormatError, match="501 boxes, the nuScenes detection benchmark allows at most 500"
+    ):
         read_results(_write(tmp_path / "big.json", {"a": [GOOD] * 501}))
     read_results(_write(tmp_path / "ok.json", {"a": [GOOD] * 500}))
     with pytest.raises(FileNotFoundError, match="results_json="):

@@ -78,7 +78,9 @@ def test_the_file_order_decides_ties(tmp_path, nusc_mini2, mini2_source):
     for seed in range(6):
         drawn = _noisy(mini2_source, np.random.default_rng(seed), levels=1)
         forward = write_results(tmp_path / f"f{seed}.json", {t: p for t, (_, p) in drawn.items()}, META)
-        back = write_results(tmp_path / f"b{seed}.json", {t: p for t, (_, p) in reversed(drawn.items())}, META)
+        back = write_results(
+            tmp_path / f"b{seed}.json", {t: p for t, (_, p) in reversed(drawn.items())}, META
+        )
         a = score_results(forward, _data(nusc_mini2), with_breakdown=False)["clean"]
         b = score_results(back, _data(nusc_mini2), with_breakdown=False)["clean"]
         differs += a["NDS"] != b["NDS"]
@@ -88,7 +90,9 @@ def test_the_file_order_decides_ties(tmp_path, nusc_mini2, mini2_source):
 def test_a_file_must_cover_the_split(tmp_path, nusc_mini2, mini2_source):
     drawn = _noisy(mini2_source, np.random.default_rng(1), levels=4)
     first = mini2_source.sample_tokens[0]
-    path = write_results(tmp_path / "r.json", {first: drawn[first][1], "other": SamplePredictions.empty()}, META)
+    path = write_results(
+        tmp_path / "r.json", {first: drawn[first][1], "other": SamplePredictions.empty()}, META
+    )
     with pytest.raises(MetricInputError, match="must cover exactly the 2 samples of split 'val'") as e:
         score_results(path, _data(nusc_mini2))
     assert "1 of them have no entry" in str(e.value) and "'other'" in str(e.value)
@@ -115,7 +119,9 @@ def test_the_test_split_reads_without_annotations_and_cannot_be_scored(tmp_path,
     assert len(source) == 2 and not source.has_annotations
     sample = source[0]
     assert len(sample.boxes) == 0 and sample.images.shape == (6, 900, 1600, 3)
-    path = write_results(tmp_path / "r.json", {t: SamplePredictions.empty() for t in source.sample_tokens}, META)
+    path = write_results(
+        tmp_path / "r.json", {t: SamplePredictions.empty() for t in source.sample_tokens}, META
+    )
     with pytest.raises(MetricInputError, match="has no annotations"):
         score_results(path, data, split="test")
     with pytest.raises(ValueError, match="split=test is an official split of v1.0-test"):
