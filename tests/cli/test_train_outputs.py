@@ -186,7 +186,9 @@ def test_train_log_holds_what_the_run_printed(tiny_run):
     run, r = tiny_run
     log = (run / "train.log").read_text()
     printed = [x.strip() for x in (r.stdout + r.stderr).splitlines() if x.strip()]
-    table = [x for x in printed if x.startswith(("clean", "spatial/", "run directory", "metrics ", "wall time"))]
+    table = [
+        x for x in printed if x.startswith(("clean", "spatial/", "run directory", "metrics ", "wall time"))
+    ]
     progress = [x for x in printed if x.startswith("train step")]
     assert len(table) >= 4 and progress, printed
     for line in table + progress:

@@ -184,6 +184,11 @@ def test_sweeps_run_from_any_directory_with_an_installed_package(tmp_path):
     shutil.copytree(SWEEPS, copy)
     work = tmp_path / "work"
     work.mkdir()
-    r = run_cli("contrastalign-train", ["-cd", str(copy), "-cn", "tau", "--cfg", "job"], cwd=work, timeout=120)
+    r = run_cli(
+        "contrastalign-train", ["-cd", str(copy), "-cn", "tau", "--cfg", "job"], cwd=work, timeout=120
+    )
     assert r.returncode == 0, describe(r)
-    assert "contrastalign.models.fusion.contrastalign.ContrastAlignFusion" in r.stdout and "num_train: 800" in r.stdout
+    assert (
+        "contrastalign.models.fusion.contrastalign.ContrastAlignFusion" in r.stdout
+        and "num_train: 800" in r.stdout
+    )

@@ -81,7 +81,9 @@ def test_nuscenes_frames_sit_on_a_timestamp_timeline(tmp_path, nusc_mini2):
     got = _timeline_values(path, "/world/lidar", "timestamp")
     want = [np.datetime64(int(src[i].timestamp), "us") for i in range(len(src))]
     assert [np.datetime64(v, "us") for v in got] == want
-    assert all(np.datetime64("2018-01-01") < w < np.datetime64("2019-01-01") for w in want)  # nuScenes' 2018 drives
+    assert all(
+        np.datetime64("2018-01-01") < w < np.datetime64("2019-01-01") for w in want
+    )  # nuScenes' 2018 drives
 
 
 def test_blueprint_shows_train_val_and_eval_scalars(tmp_path):
@@ -94,5 +96,7 @@ def test_blueprint_shows_train_val_and_eval_scalars(tmp_path):
     for chunk in reader.stream(store=reader.blueprints()[0]):
         rb = chunk.to_record_batch()
         if "ViewBlueprint:space_origin" in rb.schema.names:
-            origins.update(o for row in rb.column("ViewBlueprint:space_origin").to_pylist() for o in (row or []))
+            origins.update(
+                o for row in rb.column("ViewBlueprint:space_origin").to_pylist() for o in (row or [])
+            )
     assert {"train", "val", "eval", "world", "bev/fused"} <= origins
