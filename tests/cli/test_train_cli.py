@@ -169,13 +169,16 @@ def test_init_camera_from_into_a_model_without_a_camera_exits_with_message(tmp_p
             "trainer.init_fuser=lidar",
             "trainer.init_fuser=lidar starts the fuser from a LiDAR-only checkpoint and needs trainer.init_from=PATH",
         ),
-        ("trainer.init_fuser=lidr", "trainer.init_fuser must be one of ['fresh', 'lidar'], got 'lidr'"),
+        # A misspelled choice fails at composition (config/choices.py), listing the allowed values.
+        ("trainer.init_fuser=lidr", "Invalid value 'lidr', expected one of [fresh, lidar]"),
     ],
 )
 def test_init_fuser_without_init_from_or_misspelled_exits_with_message(tmp_path, override, message):
     run_dir = tmp_path / "run"
     r = run_cli("contrastalign-train", [*FAST, override, f"hydra.run.dir={run_dir}"], timeout=120)
     assert r.returncode == 1, describe(r)
-    assert f"contrastalign-train: error: {message}" in r.stderr, describe(r)
+    assert message in r.stderr, describe(r)
+    if "lidr" not in override:
+        assert f"contrastalign-train: error: {message}" in r.stderr, describe(r)
     assert "Traceback" not in r.stderr
     assert not (run_dir / "checkpoints").exists()

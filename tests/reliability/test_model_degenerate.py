@@ -28,7 +28,7 @@ from hydra.errors import InstantiationException
 import contrastalign.models.fusion.instances as instances
 import contrastalign.models.heads.centerpoint as centerpoint
 import contrastalign.models.heads.transfusion as transfusion
-from contrastalign.config.compose import compose_config
+from contrastalign.config.compose import ConfigError, compose_config
 from contrastalign.data.collate import Batch, collate
 from contrastalign.data.dataset import build_dataset
 from contrastalign.data.misalign import Corrupt, parse_noise
@@ -152,11 +152,17 @@ def test_degenerate_proposals_stay_finite(monkeypatch, fusion, case, head):
 
 
 def test_zero_transfusion_queries_are_refused_at_construction():
-    # Hydra's instantiate wraps the ValueError and keeps its message.
+    # Composition refuses the value first (config/ranges.py)...
+    with pytest.raises(ConfigError, match=r"head.num_proposals=0: must be >= 1"):
+        compose_config([*TINY, "head.num_proposals=0"])
+    # ...and the head itself, for a config built another way. Hydra's instantiate wraps the
+    # ValueError and keeps its message.
+    cfg = compose_config(TINY)
+    cfg.head.num_proposals = 0
     with pytest.raises(
         InstantiationException, match=r"head.num_proposals must be >= 1 \(TransFusion: 200 queries\), got 0"
     ):
-        build_detector(compose_config([*TINY, "head.num_proposals=0"]))
+        build_detector(cfg)
 
 
 @pytest.mark.parametrize("fusion", INSTANCE_FUSIONS)
