@@ -34,8 +34,14 @@ class AugmentConfig:
     # rigid error of uniform magnitude in [0, misalign_rot_deg] degrees and [0, misalign_trans_m]
     # metres (random directions, one draw shared by the 6 cameras); with probability ``lag_prob``
     # its camera images come from up to ``lag_max_s`` seconds earlier. GT stays the keyframe's.
+    # misalign_mode=graphbev_code instead draws the graphbev_code evaluation preset's noise
+    # (Gaussian on the 9 rotation entries and the translation, one draw for the 6 cameras) with
+    # its stds scaled by a per-sample factor uniform in [0, misalign_scale_max], so that the
+    # magnitude spans zero to the evaluation's (data/misalign.py:RandomMisalign).
     misalign_prob: float = 0.0
+    misalign_mode: str = "rigid"  # rigid | graphbev_code
     misalign_rot_deg: float = 0.0
     misalign_trans_m: float = 0.0
+    misalign_scale_max: float = 1.0
     lag_prob: float = 0.0
     lag_max_s: float = 0.0

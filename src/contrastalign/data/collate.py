@@ -6,6 +6,8 @@ Shapes (B samples, N_max points, 6 cameras, H x W images, M_i boxes in sample i)
 - ``intrinsics`` (B, 6, 3, 3), ``cam2lidar`` (B, 6, 4, 4), ``post_rot`` (B, 6, 3, 3),
   ``post_trans`` (B, 6, 3), ``lidar_aug`` (B, 4, 4), all float32.
 - ``gt_boxes`` list of (M_i, 9) float32; ``gt_labels`` list of (M_i,) int64.
+- ``gt_counterparts`` list of (M_i, 3) float32: where the camera branch places each GT object
+  (``Sample.counterparts``; the box centres on clean data, NaN where unknown).
 - ``meta`` list of per-sample dicts of NumPy/Python values the evaluation needs.
 """
 
@@ -35,6 +37,13 @@ class Batch:
     gt_boxes: list[torch.Tensor]
     gt_labels: list[torch.Tensor]
     meta: list[dict] = field(default_factory=list)
+    gt_counterparts: list[torch.Tensor] | None = None
+
+    def counterparts(self, i: int) -> torch.Tensor:
+        """(M_i, 3) sample ``i``'s GT camera counterparts (its box centres if none were given)."""
+        if self.gt_counterparts is None:
+            return self.gt_boxes[i][:, :3]
+        return self.gt_counterparts[i]
 
     @property
     def batch_size(self) -> int:
@@ -135,4 +144,5 @@ def collate(samples: list[Sample]) -> Batch:
         gt_boxes=[torch.from_numpy(s.boxes.astype(np.float32)) for s in samples],
         gt_labels=[torch.from_numpy(s.labels.astype(np.int64)) for s in samples],
         meta=[_meta(s) for s in samples],
+        gt_counterparts=[torch.from_numpy(s.counterpart_centres.astype(np.float32)) for s in samples],
     )

@@ -97,7 +97,13 @@ def build_dataset(
     train_corruption = None
     if train and aug.enabled:
         rm = RandomMisalign(
-            aug.misalign_prob, aug.misalign_rot_deg, aug.misalign_trans_m, aug.lag_prob, aug.lag_max_s
+            aug.misalign_prob,
+            aug.misalign_rot_deg,
+            aug.misalign_trans_m,
+            aug.lag_prob,
+            aug.lag_max_s,
+            mode=str(getattr(aug, "misalign_mode", "rigid")),
+            scale_max=float(getattr(aug, "misalign_scale_max", 1.0)),
         )
         train_corruption = rm if rm.active else None
     return DetectionDataset(

@@ -48,6 +48,8 @@ __all__ = [
     "TEMPORAL_SWEEPS",
     "SWEEP_HZ",
     "projected_displacement",
+    "camera_counterparts",
+    "TRAIN_MISALIGN_MODES",
 ]
 
 # Dong et al. 2023 (3D_Corruptions_AD), spatial_alignment_noise: per-severity stds before the x2.
@@ -265,42 +267,127 @@ def perturb_cam2lidar(cam2lidar: np.ndarray, setting: NoiseSetting, token: str) 
     return out
 
 
+def camera_counterparts(
+    centres: np.ndarray,
+    true_cam2lidar: np.ndarray,
+    told_cam2lidar: np.ndarray,
+    lidar_aug: np.ndarray | None = None,
+) -> np.ndarray:
+    """Where the camera branch places points it saw at ``centres`` when it is told
+    ``told_cam2lidar`` instead of the ``true_cam2lidar`` the images were captured with.
+
+    A point ``p`` seen by camera ``c`` sits at ``x = inv(T_true[c]) p`` in that camera's frame;
+    lifting the same pixel at the same depth with the told calibration (LSS) gives
+    ``T_told[c] x``. This is exact for a point at its true depth. The camera is the one whose
+    optical axis points most nearly at ``p`` (largest cosine, true calibration), so a point
+    in the overlap of two cameras takes the one that sees it nearer its image centre.
+
+    Args:
+        centres: (M, 3) points in the (augmented) LiDAR frame of the boxes; NaN rows stay NaN.
+        true_cam2lidar, told_cam2lidar: (C, 4, 4) camera -> original LiDAR frame.
+        lidar_aug: (4, 4) original -> augmented LiDAR frame (identity if None).
+    Returns: (M, 3) float64 in the frame of ``centres``.
+    """
+    p = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
+    out = np.full_like(p, np.nan)
+    ok = np.isfinite(p).all(1)
+    if not ok.any():
+        return out
+    A = np.eye(4) if lidar_aug is None else np.asarray(lidar_aug, dtype=np.float64)
+    ph = np.c_[p[ok], np.ones(int(ok.sum()))] @ np.linalg.inv(A).T  # (m, 4) original frame
+    true = np.asarray(true_cam2lidar, dtype=np.float64)
+    told = np.asarray(told_cam2lidar, dtype=np.float64)
+    cam = np.einsum("cij,mj->cmi", np.linalg.inv(true), ph)  # (C, m, 4) camera frames
+    cosine = cam[..., 2] / np.maximum(np.linalg.norm(cam[..., :3], axis=-1), 1e-9)  # (C, m)
+    c = cosine.argmax(0)  # (m,)
+    moved = np.einsum("mij,mj->mi", told[c], cam[c, np.arange(len(c))])  # (m, 4)
+    out[ok] = (moved @ A.T)[:, :3]
+    return out
+
+
+def _told(sample: Sample, cam2lidar: np.ndarray) -> Sample:
+    """``sample`` told ``cam2lidar``, with the true calibration and the counterparts recorded.
+
+    The counterparts so far are where the images, lifted with the calibration told so far
+    (``sample.cam2lidar``; the truth unless an earlier corruption changed it), put the
+    objects; the new calibration moves them on from there. That is exact after a lag, and
+    after an earlier spatial corruption wherever it left an object's facing camera unchanged."""
+    moved = camera_counterparts(sample.counterpart_centres, sample.cam2lidar, cam2lidar, sample.lidar_aug)
+    true = sample.captured_cam2lidar.copy()
+    return sample.replace(cam2lidar=cam2lidar, true_cam2lidar=true, counterparts=moved)
+
+
+# Training-time misalignment: ``rigid`` (a random rigid error of uniform magnitude) or
+# ``graphbev_code`` (the evaluation preset's draw, its stds scaled by a per-sample factor).
+TRAIN_MISALIGN_MODES = ("rigid", "graphbev_code")
+
+
 class RandomMisalign:
     """Training-time misalignment augmentation: ``(source, index, rng) -> Sample``.
 
-    With probability ``misalign_prob`` a random rigid cam2lidar error (rotation angle uniform in
-    [0, rot_deg], translation length uniform in [0, trans_m], random axis/direction, shared by all
-    cameras); independently, with probability ``lag_prob``, camera images from ``t - U(0, lag_max_s)``.
+    Independently, with probability ``lag_prob``, camera images from ``t - U(0, lag_max_s)``;
+    with probability ``misalign_prob``, a cam2lidar error shared by the 6 cameras:
+
+    - ``mode="rigid"``: a rigid error, rotation angle uniform in [0, rot_deg] and translation
+      length uniform in [0, trans_m], about a random axis and in a random direction;
+    - ``mode="graphbev_code"``: the ``graphbev_code`` evaluation draw (Gaussian noise on the 9
+      rotation entries and the translation) with both stds multiplied by a per-sample factor
+      uniform in [0, scale_max], so the magnitude spans zero to the evaluation's.
+
+    The sample keeps the true calibration (``true_cam2lidar``) and records where each GT
+    object's camera counterpart lies (``counterparts``), for losses and diagnostics.
     """
 
-    def __init__(self, misalign_prob=0.0, rot_deg=0.0, trans_m=0.0, lag_prob=0.0, lag_max_s=0.0):
+    def __init__(
+        self,
+        misalign_prob=0.0,
+        rot_deg=0.0,
+        trans_m=0.0,
+        lag_prob=0.0,
+        lag_max_s=0.0,
+        mode: str = "rigid",
+        scale_max: float = 1.0,
+    ):
         for name, p in (("misalign_prob", misalign_prob), ("lag_prob", lag_prob)):
             if not 0.0 <= p <= 1.0:
                 raise ValueError(f"data.augment.{name} must be in [0, 1], got {p}")
+        if mode not in TRAIN_MISALIGN_MODES:
+            raise ValueError(
+                f"data.augment.misalign_mode must be one of {TRAIN_MISALIGN_MODES}, got {mode!r}"
+            )
+        if scale_max < 0:
+            raise ValueError(f"data.augment.misalign_scale_max must be >= 0, got {scale_max}")
         self.misalign_prob, self.rot_deg, self.trans_m = float(misalign_prob), float(rot_deg), float(trans_m)
         self.lag_prob, self.lag_max_s = float(lag_prob), float(lag_max_s)
+        self.mode, self.scale_max = mode, float(scale_max)
 
     @property
     def active(self) -> bool:
-        return (self.misalign_prob > 0 and (self.rot_deg > 0 or self.trans_m > 0)) or (
-            self.lag_prob > 0 and self.lag_max_s > 0
-        )
+        spatial = (self.rot_deg > 0 or self.trans_m > 0) if self.mode == "rigid" else self.scale_max > 0
+        return (self.misalign_prob > 0 and spatial) or (self.lag_prob > 0 and self.lag_max_s > 0)
 
     def __call__(self, source: SampleSource, index: int, rng: np.random.Generator) -> Sample:
         lag = float(rng.uniform(0.0, self.lag_max_s)) if rng.uniform() < self.lag_prob else 0.0
         sample = source.lagged(index, lag, "camera") if lag > 0 else source[index]
         if rng.uniform() < self.misalign_prob:
-            R = _rodrigues(_unit(rng) * np.deg2rad(rng.uniform(0.0, self.rot_deg)))
-            t = _unit(rng) * rng.uniform(0.0, self.trans_m)
             c2l = sample.cam2lidar.copy()
-            c2l[:, :3, :3] = R @ c2l[:, :3, :3]
-            c2l[:, :3, 3] += t
-            sample = sample.replace(cam2lidar=c2l)
+            if self.mode == "rigid":
+                R = _rodrigues(_unit(rng) * np.deg2rad(rng.uniform(0.0, self.rot_deg)))
+                t = _unit(rng) * rng.uniform(0.0, self.trans_m)
+                c2l[:, :3, :3] = R @ c2l[:, :3, :3]
+                c2l[:, :3, 3] += t
+            else:
+                cr, ct = spatial_noise_std(NoiseSetting("spatial", "graphbev_code"))
+                scale = rng.uniform(0.0, self.scale_max)
+                c2l[:, :3, :3] += rng.normal(size=(3, 3)) * cr * scale
+                c2l[:, :3, 3] += rng.normal(size=3) * ct * scale
+            sample = _told(sample, c2l)
         return sample
 
 
 class Corrupt:
-    """``(source, index) -> Sample`` with one ``NoiseSetting`` applied (a dataset corruption)."""
+    """``(source, index) -> Sample`` with one ``NoiseSetting`` applied (a dataset corruption).
+    A spatial setting records the true calibration and the GT objects' camera counterparts."""
 
     def __init__(self, setting: NoiseSetting):
         self.setting = setting
@@ -311,7 +398,7 @@ class Corrupt:
             return source.lagged(index, s.lag, s.modality)
         sample = source[index]
         if s.kind == "spatial":
-            sample = sample.replace(cam2lidar=perturb_cam2lidar(sample.cam2lidar, s, sample.token))
+            sample = _told(sample, perturb_cam2lidar(sample.cam2lidar, s, sample.token))
         return sample
 
 

@@ -482,7 +482,8 @@ class NuScenesSource:
         its own ``num_sweeps`` previous sweeps are accumulated into that frame.
 
         Raises ``TemporalLagUnavailable`` if a sensor has no frame within
-        ``lag_tolerance_s`` of the target time.
+        ``lag_tolerance_s`` of the target time. A lagged camera's ``counterparts`` are NaN
+        (unknown: camera sweeps carry no annotations).
         """
         chosen = self.lagged_sample_data(index, lag_s, modality)
         s = self._sample(index)
@@ -497,7 +498,12 @@ class NuScenesSource:
         else:
             points = self._lidar_points(lidar_sd, lidar2ego, ego2global)
             images, valid = self._images([self._t.get("sample_data", chosen[c]) for c in CAMERAS], s)
-        return self._build(s, lidar_sd, lidar2ego, ego2global, points, cam_sds, images, valid)
+        out = self._build(s, lidar_sd, lidar2ego, ego2global, points, cam_sds, images, valid)
+        if modality == "camera" and lag_s > 0:
+            # Camera sweeps are not annotated: where each object stood when the lagged images
+            # were taken is unknown (NaN counterparts; diagnostics and losses skip them).
+            out = out.replace(counterparts=np.full((len(out.boxes), 3), np.nan))
+        return out
 
     def lagged_sample_data(self, index: int, lag_s: float, modality: Modality) -> dict[str, str]:
         """The sample_data token that ``lagged`` uses for each sensor of ``modality``

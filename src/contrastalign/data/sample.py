@@ -77,6 +77,14 @@ class Sample:
         image_valid: (6,) bool; False where an image was missing and zero-filled.
         num_radar_pts: (M,) int64 radar points (nuScenes only, zeros otherwise); the
             devkit drops GT with zero LiDAR *and* radar points.
+        true_cam2lidar: (6, 4, 4) float64 the calibration the images were really captured
+            with, where a spatial misalignment tells the model another one (``cam2lidar``);
+            None = ``cam2lidar`` is the truth.
+        counterparts: (M, 3) float64 each GT object's *camera counterpart*: where the camera
+            branch, given ``cam2lidar`` and the images as they are, places the object's
+            centre, in the frame of ``boxes`` (``data/misalign.py:camera_counterparts``);
+            NaN rows where unknown (e.g. a lagged nuScenes camera). None = at the box
+            centres (the camera sees each object where it is). Use ``counterpart_centres``.
     """
 
     points: np.ndarray
@@ -101,6 +109,8 @@ class Sample:
     lidar_aug: np.ndarray = field(default_factory=lambda: np.eye(4))
     image_valid: np.ndarray = field(default_factory=lambda: np.ones(NUM_CAMERAS, dtype=bool))
     num_radar_pts: np.ndarray | None = None
+    true_cam2lidar: np.ndarray | None = None
+    counterparts: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self._coerce()
@@ -121,6 +131,10 @@ class Sample:
             self.num_radar_pts = np.zeros(len(self.boxes), dtype=np.int64)
         self.num_radar_pts = np.asarray(self.num_radar_pts, dtype=np.int64).reshape(-1)
         self.image_valid = np.asarray(self.image_valid, dtype=bool).reshape(-1)
+        if self.true_cam2lidar is not None:
+            self.true_cam2lidar = np.asarray(self.true_cam2lidar, dtype=np.float64)
+        if self.counterparts is not None:
+            self.counterparts = np.asarray(self.counterparts, dtype=np.float64).reshape(-1, 3)
         self.timestamp = int(self.timestamp)
         self.night = bool(self.night)
 
@@ -167,7 +181,13 @@ class Sample:
         for name in ("lidar2ego", "ego2global", "lidar_aug"):
             if abs(float(np.linalg.det(getattr(self, name)))) < 1e-12:
                 self._fail(name, "is not invertible; check the calibration")
+        if self.true_cam2lidar is not None:
+            self._shape("true_cam2lidar", (n_cam, 4, 4))
+            if not np.all(np.isfinite(self.true_cam2lidar)):
+                self._fail("true_cam2lidar", "has non-finite entries")
         m = len(self.boxes)
+        if self.counterparts is not None and len(self.counterparts) != m:
+            self._fail("counterparts", f"has length {len(self.counterparts)}, expected {m} (one per box)")
         if not np.all(np.isfinite(self.boxes[:, :7])):
             self._fail("boxes", "has non-finite position, size or yaw (only velocity may be NaN)")
         if m and np.any(self.boxes[:, 3:6] <= 0):
@@ -183,6 +203,20 @@ class Sample:
     def image_size(self) -> tuple[int, int]:
         """(H, W) of the images."""
         return int(self.images.shape[1]), int(self.images.shape[2])
+
+    @property
+    def counterpart_centres(self) -> np.ndarray:
+        """(M, 3) float64 the GT objects' camera counterparts (``counterparts``, or the box
+        centres where none are recorded)."""
+        if self.counterparts is None:
+            return self.boxes[:, :3].copy()
+        return self.counterparts.copy()
+
+    @property
+    def captured_cam2lidar(self) -> np.ndarray:
+        """(6, 4, 4) the calibration the images were captured with (``true_cam2lidar`` or
+        ``cam2lidar``)."""
+        return self.cam2lidar if self.true_cam2lidar is None else self.true_cam2lidar
 
     @property
     def lidar2global(self) -> np.ndarray:

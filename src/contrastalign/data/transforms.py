@@ -163,12 +163,17 @@ def lidar_aug_matrix(p: LidarAugParams) -> np.ndarray:
 
 
 def apply_lidar_aug(sample: Sample, T: np.ndarray) -> Sample:
-    """Move points, boxes and velocities by the (4, 4) transform T and compose it into
-    ``lidar_aug``. Intensity and ring are unchanged."""
+    """Move points, boxes, velocities and the GT's camera counterparts by the (4, 4) transform T
+    and compose it into ``lidar_aug``. Intensity and ring are unchanged."""
     points = sample.points.copy()
     points[:, :3] = (points[:, :3].astype(np.float64) @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
     boxes = transform_boxes(sample.boxes, T)
-    return sample.replace(points=points, boxes=boxes, lidar_aug=T @ sample.lidar_aug)
+    counterparts = None
+    if sample.counterparts is not None:
+        counterparts = sample.counterparts @ T[:3, :3].T + T[:3, 3]
+    return sample.replace(
+        points=points, boxes=boxes, lidar_aug=T @ sample.lidar_aug, counterparts=counterparts
+    )
 
 
 # ----------------------------------------------------------------------------- pipeline
