@@ -31,8 +31,20 @@ def test_statistics_of_a_trained_contrastalign_run(tmp_path_factory):
     for name, s in out["settings"].items():
         assert s["samples"] == 4, name
         assert 0 < s["lidar_proposals"] <= 200, name  # fusion.num_proposals
-        for key in ("lidar_recall", "camera_recall", "matched", "match_is_nearest", "same_object"):
+        for key in (
+            "lidar_recall",
+            "camera_recall",
+            "matched",
+            "match_is_nearest",
+            "candidate_recall",
+            "same_object",
+            "same_object_matched",
+            "same_place",
+        ):
             assert math.isnan(s[key]) or 0 <= s[key] <= 1, (name, key)
+        # A match is one of the candidates: the ceiling holds.
+        if s["targets"]:
+            assert s["same_object"] <= s["candidate_recall"], name
         if s["matched"] > 0:
             assert 0.3 <= s["similarity"] <= 1.0, name  # fusion.match_threshold: 0.3
 
@@ -66,3 +78,19 @@ def test_the_retrieval_threshold_is_an_inference_override(tmp_path_factory, tmp_
     assert r.returncode == 0, describe(r)
     r = run_cli("contrastalign-eval", [f"checkpoint={ckpt}", *EVAL, "fusion.k=3", f"out={out}"])
     assert r.returncode == 1 and "fusion.k" in r.stderr, describe(r)
+    # The oracle is an inference override too: every target proposal is matched to its
+    # object's counterpart, under misalignment as on clean data.
+    r = run_cli(
+        "contrastalign-matches",
+        [
+            f"checkpoint={ckpt}",
+            *EVAL,
+            "fusion.oracle=match",
+            "eval.noise=[clean,spatial:graphbev_code]",
+            f"out={out}",
+        ],
+    )
+    assert r.returncode == 0, describe(r)
+    for name, s in json.loads(out.read_text())["settings"].items():
+        if s["targets"]:
+            assert s["same_object"] == 1.0 and s["candidate_recall"] == 1.0, name

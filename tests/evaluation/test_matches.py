@@ -39,6 +39,14 @@ def test_hand_computed_scene():
     assert s["nearest_distance_m"] == pytest.approx(1.0)  # median of [0.5, 1, 10]
     assert s["match_is_nearest"] == pytest.approx(1 / 2)
     assert s["same_object"] == pytest.approx(1 / 2)
+    # Without listed candidates every camera proposal is one: both targets have theirs.
+    assert s["targets"] == 2 and s["candidate_recall"] == 1.0
+    assert s["same_object_matched"] == pytest.approx(1 / 2) and s["same_place"] == pytest.approx(1 / 2)
+    # LiDAR 0 considered only camera 2 (on nothing) yet matched camera 0 (listed with a slot of
+    # its own): its candidates hold no one on its object, but the match does.
+    e2 = dict(e, candidates=np.array([[2, -1], [1, 0], [-1, -1]]))
+    s2 = summarize([sample_match_counts(e2, gt, radius=2.0)])
+    assert s2["candidate_recall"] == pytest.approx(2 / 2) and s2["same_object"] == pytest.approx(1 / 2)
     # A radius of 0.25 m: the LiDAR proposals still sit on their objects, the camera ones
     # (0.5 m and 1 m off) on none.
     s = summarize([sample_match_counts(e, gt, radius=0.25)])
@@ -59,7 +67,7 @@ def test_sums_pool_over_samples():
 def test_no_camera_proposal_gives_nan_not_an_error():
     s = summarize([sample_match_counts(_entry([[0, 0]], np.zeros((0, 2)), [-1], [0.0]), np.zeros((0, 9)))])
     assert s["matched"] == 0
-    for key in ("similarity", "match_distance_m", "nearest_distance_m", "match_is_nearest", "same_object"):
+    for key in ("similarity", "match_distance_m", "nearest_distance_m", "match_is_nearest", "same_place"):
         assert math.isnan(s[key]), key
     assert math.isnan(s["lidar_recall"])  # no GT object to find
     assert "nan" in format_match_table({"clean": s})
@@ -96,7 +104,10 @@ def _brute(lidar, camera, match, gt, radius):
         "match_is_nearest": sum(match[i] == nearest[i] for i in matched) / len(matched)
         if matched
         else math.nan,
-        "same_object": sum(co[match[i]] == lo[i] for i in on_obj) / len(on_obj) if on_obj else math.nan,
+        "same_place": sum(co[match[i]] == lo[i] for i in on_obj) / len(on_obj) if on_obj else math.nan,
+        "same_object_matched": sum(co[match[i]] == lo[i] for i in on_obj) / len(on_obj)
+        if on_obj
+        else math.nan,
         "match_distance_m": float(np.median([math.dist(lidar[i], camera[match[i]]) for i in matched]))
         if matched
         else math.nan,
@@ -122,6 +133,99 @@ def test_matches_brute_force(lidar, camera, gt, data, radius):
     e = _entry(lidar, camera if camera else np.zeros((0, 2)), match, sim)
     got = summarize([sample_match_counts(e, np.asarray(gt, dtype=np.float64).reshape(-1, 2), radius)])
     want = _brute(lidar, camera, match, gt, radius)
+    for key, v in want.items():
+        if math.isnan(v):
+            assert math.isnan(got[key]), key
+        else:
+            assert got[key] == pytest.approx(v), key
+
+
+def test_identity_follows_the_counterparts_not_the_true_centres():
+    """Under misalignment a candidate holds an object where the camera branch put it: the
+    counterpart, not the object's true place. Hand-computed: one object at (0, 0) whose
+    counterpart is at (6, 0); one LiDAR proposal on it with three offset candidates."""
+    gt = np.array([[0.0, 0.0]])
+    cp = np.array([[6.0, 0.0]])
+    cand = np.array([[[0.0, 0.0], [5.5, 0.5], [12.0, 0.0]]])
+    for slot, same, place in ((0, 0.0, 1.0), (1, 1.0, 0.0), (2, 0.0, 0.0), (-1, 0.0, math.nan)):
+        e = {
+            "lidar_boxes": np.array([[0.2, 0.0]]),
+            "candidate_xy": cand,
+            "match_slot": np.array([slot]),
+            "similarity": np.array([0.7 if slot >= 0 else 0.0]),
+        }
+        s = summarize([sample_match_counts(e, gt, 2.0, cp)])
+        assert s["targets"] == 1 and s["candidate_recall"] == 1.0
+        assert s["same_object"] == same, slot
+        # The geometric rule says the opposite for the undisplaced candidate.
+        assert s["same_place"] == place or (math.isnan(place) and math.isnan(s["same_place"])), slot
+    # An unknown counterpart (NaN) takes the proposal out of the targets.
+    e = {
+        "lidar_boxes": np.array([[0.2, 0.0]]),
+        "candidate_xy": cand,
+        "match_slot": np.array([1]),
+        "similarity": np.array([0.7]),
+    }
+    s = summarize([sample_match_counts(e, gt, 2.0, np.full((1, 2), np.nan))])
+    assert s["targets"] == 0 and math.isnan(s["candidate_recall"]) and math.isnan(s["same_object"])
+
+
+def _brute_identity(lidar, cands, slots, gt, cp, radius):
+    def nearest(p, pts):
+        best, bd = -1, math.inf
+        for g, q in enumerate(pts):
+            if not all(math.isfinite(v) for v in q) or not all(math.isfinite(v) for v in p):
+                continue
+            d = math.dist(p, q)
+            if d < bd:
+                best, bd = g, d
+        return best if bd <= radius else -1
+
+    targets = [
+        i
+        for i, p in enumerate(lidar)
+        if nearest(p, gt) >= 0 and all(math.isfinite(v) for v in cp[nearest(p, gt)])
+    ]
+    hit = [i for i in targets if any(nearest(c, cp) == nearest(lidar[i], gt) for c in cands[i])]
+    same = [i for i in targets if slots[i] >= 0 and nearest(cands[i][slots[i]], cp) == nearest(lidar[i], gt)]
+    matched = [i for i in targets if slots[i] >= 0]
+    return {
+        "candidate_recall": len(hit) / len(targets) if targets else math.nan,
+        "same_object": len(same) / len(targets) if targets else math.nan,
+        "same_object_matched": len(same) / len(matched) if matched else math.nan,
+    }
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    st.lists(point, min_size=1, max_size=6),
+    st.lists(st.tuples(point, point), min_size=0, max_size=5),
+    st.data(),
+    st.sampled_from([1.0, 2.0]),
+)
+def test_identity_statistics_brute_force(lidar, gt_pairs, data, radius):
+    gt = [g for g, _ in gt_pairs]
+    cp = [c if data.draw(st.booleans()) else (math.nan, math.nan) for _, c in gt_pairs]
+    k = data.draw(st.integers(1, 4))
+    cands = [data.draw(st.lists(point, min_size=k, max_size=k)) for _ in lidar]
+    slots = [data.draw(st.integers(-1, k - 1)) for _ in lidar]
+    e = {
+        "lidar_boxes": np.asarray(lidar),
+        "candidate_xy": np.asarray(cands, dtype=np.float64),
+        "match_slot": np.asarray(slots),
+        "similarity": np.full(len(lidar), 0.5),
+    }
+    got = summarize(
+        [
+            sample_match_counts(
+                e,
+                np.asarray(gt, dtype=np.float64).reshape(-1, 2),
+                radius,
+                np.asarray(cp, dtype=np.float64).reshape(-1, 2),
+            )
+        ]
+    )
+    want = _brute_identity(lidar, cands, slots, gt, cp, radius)
     for key, v in want.items():
         if math.isnan(v):
             assert math.isnan(got[key]), key

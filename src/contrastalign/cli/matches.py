@@ -1,4 +1,4 @@
-"""``contrastalign-matches``: what a ContrastAlign checkpoint's retrieval does under each noise setting.
+"""``contrastalign-matches``: what an instance fusion's retrieval does under each noise setting.
 
     contrastalign-matches checkpoint=RUN/checkpoints/last.pt
     contrastalign-matches checkpoint=PATH 'eval.noise=[clean,spatial:graphbev_code,temporal:3]' out=m.json
@@ -7,7 +7,8 @@ Runs the checkpoint over the split (default val) once per setting of ``eval.nois
 clean, ``spatial:graphbev_code`` and ``temporal:3``, the issue's two target settings) and prints,
 per setting, the statistics of ``evaluation/matches.py``: proposal recall of each branch, how
 many LiDAR proposals found a camera match, how far away, whether it was simply the nearest
-camera proposal, and whether it lies on the same object. ``checkpoint``, ``out`` (default:
+camera proposal, whether the candidates held the object's camera counterpart, and whether the
+match is on the same object (``fusion=contrastalign`` or ``contrastalign_local``). ``checkpoint``, ``out`` (default:
 ``<run dir>/eval/matches.json``), ``split`` and ``radius`` (metres, default 2) are this tool's
 arguments; every other argument is a Hydra override, as for ``contrastalign-eval``.
 """
@@ -24,6 +25,8 @@ from contrastalign.config.compose import ConfigError
 OWN_ARGS = {"checkpoint": None, "out": None, "split": "val", "radius": "2.0"}
 DEFAULT_NOISE = ["clean", "spatial:graphbev_code", "temporal:3"]
 PROG = "contrastalign-matches"
+# The fusions whose viz["instances"] hold retrieval matches.
+MATCHING_FUSIONS = ("ContrastAlignFusion", "ContrastAlignLocalFusion")
 
 
 def parse_args(argv: list[str]) -> tuple[dict, list[str]]:
@@ -48,10 +51,10 @@ def match_statistics(
     if not any(o.split("=", 1)[0] == "eval.noise" for o in overrides):
         overrides = [*overrides, "eval.noise=[" + ",".join(DEFAULT_NOISE) + "]"]
     cfg = checkpoint_config(state, checkpoint, overrides, prog=PROG)
-    if not str(cfg.fusion.get("_target_", "")).endswith("ContrastAlignFusion"):
+    if not str(cfg.fusion.get("_target_", "")).endswith(MATCHING_FUSIONS):
         raise CheckpointError(
             f"{checkpoint} is a fusion={cfg.fusion._target_.rsplit('.', 1)[-1]} model; "
-            "contrastalign-matches reads ContrastAlign's instance matches (fusion=contrastalign)"
+            "contrastalign-matches reads an instance fusion's matches (fusion=contrastalign or contrastalign_local)"
         )
     apply_threads(cfg)
     torch.manual_seed(int(cfg.seed))
@@ -65,8 +68,9 @@ def match_statistics(
 
         def predictor(batch, counts=counts):
             dets, aux = model(batch)
-            for entry, gt in zip(aux["viz"]["instances"], batch.gt_boxes, strict=True):
-                counts.append(sample_match_counts(entry, gt.numpy(), radius))
+            for i, entry in enumerate(aux["viz"]["instances"]):
+                gt, cp = batch.gt_boxes[i].numpy(), batch.counterparts(i).numpy()
+                counts.append(sample_match_counts(entry, gt, radius, cp))
             return dets, aux
 
         corruption = None if setting.kind == "clean" else Corrupt(setting)
