@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -155,3 +156,63 @@ def test_job_sort_key_takes_only_ascii_digit_runs_as_numbers():
     paths = [Path(p) for p in ("run1²10/0", "run1²2/0", "run٣/1", "run10/0", "run9/0")]
     order = sorted(paths, key=_natural_key)
     assert [p.as_posix() for p in order] == ["run1²2/0", "run1²10/0", "run9/0", "run10/0", "run٣/1"]
+
+
+def _tables_job(root, num, overrides, scenes):
+    """A job with per-sample tables: ``scenes`` maps a setting key (``clean``,
+    ``spatial/graphbev_code``, ...) to (gts, preds); metrics.json holds the metric's values."""
+    from contrastalign.evaluation.bootstrap import match_table, save_tables
+    from contrastalign.evaluation.metrics import evaluate
+
+    maps = {k: evaluate(g, p).mean_ap for k, (g, p) in scenes.items()}
+    m = _metrics(
+        maps["clean"], maps.get("spatial/graphbev_code", 0.0), maps.get("temporal/camera_lag_s3", 0.0)
+    )
+    _job(root, num, overrides, m)
+    save_tables({k: match_table(g, p) for k, (g, p) in scenes.items()}, root / str(num) / "per_sample.npz")
+    return maps
+
+
+def _drop(scene, frac, seed):
+    """The scene's predictions with a fraction of each sample's boxes removed (a worse model)."""
+    import numpy as np
+
+    from contrastalign.evaluation.metrics import SamplePredictions
+
+    gts, preds = scene
+    rng = np.random.default_rng(seed)
+    out = {}
+    for t, p in preds.items():
+        keep = rng.uniform(size=len(p.scores)) >= frac
+        out[t] = SamplePredictions(p.boxes[keep], p.scores[keep], p.labels[keep])
+    return gts, out
+
+
+def test_report_gives_paired_bootstrap_intervals(tmp_path):
+    """lidar_only, concat and a copy of concat: the copy's differences to concat are exactly 0
+    with a zero-width interval; every interval contains its own point estimate; the acceptance
+    block reads the same numbers."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_bootstrap import _scene
+
+    root = tmp_path / "multirun"
+    good = _scene(1, n_samples=60, n_classes=4)
+    worse = _drop(good, 0.5, 0)
+    noisy = _drop(good, 0.35, 1)
+    _tables_job(root, 0, ["fusion=lidar_only"], {"clean": worse, "spatial/graphbev_code": worse})
+    maps = _tables_job(root, 1, ["fusion=concat"], {"clean": good, "spatial/graphbev_code": noisy})
+    _tables_job(root, 2, ["fusion=contrastalign"], {"clean": good, "spatial/graphbev_code": noisy})
+    md = write_report([root], replicates=200).read_text()
+    assert "## Differences against fusion=concat, with 95 % intervals" in md
+    assert (
+        "| fusion=contrastalign | +0.0 [+0.0, +0.0] | +0.0 [+0.0, +0.0] | n/a | 1.00 [1.00, 1.00] | n/a |"
+        in md
+    )
+    loss = 100 * (maps["clean"] - maps["spatial/graphbev_code"])
+    section = md.split("## Loss under misalignment, with 95 % intervals")[1].split("##")[0]
+    row = next(line for line in section.splitlines() if line.startswith("| fusion=concat |"))
+    point, lo, hi = (float(x) for x in re.findall(r"[+-]\d+\.\d", row.split("|")[3]))
+    assert point == pytest.approx(loss, abs=0.06) and lo <= point <= hi and lo > 0
+    assert "(a) concat − lidar_only, clean" in md and "**holds**" in md

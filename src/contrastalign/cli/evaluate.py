@@ -145,7 +145,8 @@ def evaluate_checkpoint(
     from contrastalign.data.misalign import noise_from_config, parse_noise
     from contrastalign.engine import distributed as du
     from contrastalign.engine.checkpoint import load_checkpoint, load_model_state
-    from contrastalign.evaluation.robustness import run_robustness, write_metrics
+    from contrastalign.evaluation.bootstrap import save_tables
+    from contrastalign.evaluation.robustness import per_sample_path, run_robustness, write_metrics
     from contrastalign.evaluation.table import format_metrics_table
     from contrastalign.models.detector import build_detector
 
@@ -164,8 +165,15 @@ def evaluate_checkpoint(
         else:
             settings = [parse_noise(s, seed=int(cfg.eval.seed)) for s in cfg.eval.noise]
         # Redrawn bars only clutter a log file: show them on a terminal only.
+        tables: dict = {}
         metrics = run_robustness(
-            lambda b: model(b), cfg, settings, info.device, split=split, progress=sys.stderr.isatty()
+            lambda b: model(b),
+            cfg,
+            settings,
+            info.device,
+            split=split,
+            progress=sys.stderr.isatty(),
+            tables=tables,
         )
         if info.is_main:
             out_path = (
@@ -178,6 +186,7 @@ def evaluate_checkpoint(
                 "threads": threads,
             }
             write_metrics(metrics, out_path)
+            save_tables(tables, per_sample_path(out_path))
             print(format_metrics_table(metrics))
             print(f"\nmetrics: {out_path}")
         finished = True

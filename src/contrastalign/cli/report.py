@@ -2,7 +2,9 @@
 
 Reads every job's ``metrics.json`` and ``.hydra/overrides.yaml`` under the given multirun
 directories and writes ``report.md``, ``report.csv`` and PNG plots (mAP against spatial severity
-and temporal lag, RCE bars) into OUT (default: the first DIR).
+and temporal lag, RCE bars) into OUT (default: the first DIR). Where the runs wrote their
+``per_sample.npz``, the report adds paired bootstrap 95 % intervals on every mAP difference, loss
+and RCE ratio, against ``--reference`` (default: the ``fusion=concat`` configuration).
 """
 
 from __future__ import annotations
@@ -17,9 +19,16 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="contrastalign-report", description=__doc__.split("\n\n")[0])
     p.add_argument("dirs", nargs="+", help="multirun (or run) directories")
     p.add_argument("--out", default=None, help="output directory (default: the first DIR)")
+    p.add_argument(
+        "--reference",
+        default=None,
+        help="configuration label to take differences against (default: fusion=concat)",
+    )
+    p.add_argument("--replicates", type=int, default=1000, help="bootstrap resamples (default 1000)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap draws")
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
     try:
-        path = write_report(args.dirs, args.out)
+        path = write_report(args.dirs, args.out, args.reference, args.replicates, args.seed)
     except (FileNotFoundError, ValueError) as e:
         print(f"contrastalign-report: error: {e}", file=sys.stderr)
         return 1

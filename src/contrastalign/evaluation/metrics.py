@@ -618,6 +618,7 @@ class _Evaluated:
     pred_labels: np.ndarray
     pred_attrs: np.ndarray
     pred_scores: np.ndarray
+    tokens: list[str] = field(default_factory=list)  # the sample index -> token
 
 
 def check_same_samples(ground_truth: Mapping, predictions: Mapping) -> None:
@@ -643,8 +644,9 @@ def _collect(
     config: DetectionConfig,
 ) -> _Evaluated:
     check_same_samples(ground_truth, predictions)
-    parts: dict[str, list] = {k: [] for k in _Evaluated.__dataclass_fields__}
-    for si, token in enumerate(sorted(ground_truth)):
+    parts: dict[str, list] = {k: [] for k in _Evaluated.__dataclass_fields__ if k != "tokens"}
+    tokens = sorted(ground_truth)
+    for si, token in enumerate(tokens):
         gt = ground_truth[token]
         pred = predictions[token]
         if not isinstance(gt, SampleGroundTruth):
@@ -672,7 +674,7 @@ def _collect(
     arrays = {
         k: np.concatenate(v) if v else empty.get(k, np.zeros(0, dtype=np.int64)) for k, v in parts.items()
     }
-    return _Evaluated(**arrays)
+    return _Evaluated(**arrays, tokens=list(tokens))
 
 
 def _cummean(x: np.ndarray) -> np.ndarray:

@@ -11,7 +11,11 @@ Tables (shaped like the ContrastAlign paper's):
   (``camera_lag_s3``) misalignment, per configuration;
 - robustness curves: mAP per spatial severity (``dong2023_s1..5``) and temporal lag;
 - Table 5: clean mAP by lighting (day/night), ego distance (near/middle/far) and size;
-- Tables 6-8 (modules, tau, K): noisy (graphbev_code) mAP and NDS with latency where measured.
+- Tables 6-8 (modules, tau, K): noisy (graphbev_code) mAP and NDS with latency where measured;
+- differences with 95 % intervals: each configuration against a reference one, the clean and
+  noisy mAP differences and the RCE ratios, each with a paired bootstrap interval over the val
+  samples (``evaluation/bootstrap.py``), from the runs' ``per_sample.npz``; and the bench
+  preset's acceptance (concat against lidar_only) with the same intervals.
 """
 
 from __future__ import annotations
@@ -27,7 +31,16 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Run", "common_overrides", "find_runs", "group_runs", "write_report"]
+__all__ = [
+    "Run",
+    "common_overrides",
+    "find_runs",
+    "group_runs",
+    "write_report",
+    "BootstrapPanel",
+    "differences_table",
+    "acceptance_section",
+]
 
 SEED_KEYS = ("seed", "data.seed", "eval.seed")
 # Overrides that change how a job runs, not what it measures: they neither split groups nor
@@ -56,6 +69,22 @@ class Run:
     path: Path
     overrides: dict[str, str]
     metrics: dict
+    metrics_file: Path | None = None
+
+    def tables(self) -> dict:
+        """The per-sample match tables of this run's evaluation (``per_sample.npz`` beside its
+        metrics.json), or {} where there are none (runs written before they existed)."""
+        from contrastalign.evaluation.bootstrap import load_tables
+
+        if self.metrics_file is None:
+            return {}
+        name = self.metrics_file.name
+        path = (
+            self.metrics_file.with_name("per_sample.npz")
+            if name == "metrics.json"
+            else self.metrics_file.with_suffix(".per_sample.npz")
+        )
+        return load_tables(path) if path.exists() else {}
 
     @property
     def config_key(self) -> tuple[tuple[str, str], ...]:
@@ -116,7 +145,7 @@ def find_runs(dirs: Iterable[str | Path]) -> list[Run]:
                 metrics = json.loads(m.read_text())
             except json.JSONDecodeError as e:
                 raise ValueError(f"report: {m} is not valid JSON ({e})") from e
-            runs.append(Run(m.parent, _parse_overrides(ov) if ov.exists() else {}, metrics))
+            runs.append(Run(m.parent, _parse_overrides(ov) if ov.exists() else {}, metrics, m))
     if not runs:
         raise FileNotFoundError(f"report: no metrics.json under {', '.join(map(str, dirs))}")
     return runs
@@ -271,6 +300,168 @@ def ablation_table(groups: dict[str, list[Run]], setting: str = SPATIAL_KEY) -> 
     return _table(header, rows)
 
 
+# ----------------------------------------------------------------------------- intervals
+NOISY = (("spatial", SPATIAL_KEY), ("temporal", TEMPORAL_KEY))
+
+
+class BootstrapPanel:
+    """mAP replicates of every configuration under every setting, on one shared set of paired
+    resamples of the val samples (the same draws for every run, by sample token).
+
+    A configuration's replicate is the mean over its runs (training seeds) of each run's mAP on
+    the resample; a configuration whose runs lack a setting's table, or were evaluated on other
+    samples, has none there (its intervals read "n/a").
+    """
+
+    def __init__(self, groups: dict[str, list[Run]], replicates: int = 1000, seed: int = 0):
+        from contrastalign.evaluation.bootstrap import bootstrap_map, bootstrap_weights
+
+        self.replicates = int(replicates)
+        tables = {label: [r.tables() for r in g] for label, g in groups.items()}
+        self.values: dict[tuple[str, str], np.ndarray] = {}
+        self.points: dict[tuple[str, str], float] = {}
+        settings = ["clean"] + [f"{k}/{n}" for k, n in NOISY]
+        for setting in settings:
+            ref_tokens = next((t[setting].tokens for ts in tables.values() for t in ts if setting in t), None)
+            if ref_tokens is None:
+                continue
+            order = np.sort(ref_tokens)
+            W = bootstrap_weights(len(order), self.replicates, seed=seed)
+            ones = np.ones((1, len(order)), dtype=np.int64)
+            for label, ts in tables.items():
+                if not ts or any(setting not in t for t in ts):
+                    continue
+                try:
+                    aligned = [t[setting].aligned(order) for t in ts]
+                except ValueError:
+                    continue  # evaluated on other samples: not pairable
+                self.values[(label, setting)] = np.mean([bootstrap_map(a, W) for a in aligned], axis=0)
+                self.points[(label, setting)] = float(np.mean([bootstrap_map(a, ones)[0] for a in aligned]))
+
+    def get(self, label: str, setting: str) -> tuple[float, np.ndarray] | None:
+        key = (label, setting)
+        return (self.points[key], self.values[key]) if key in self.values else None
+
+
+def _ci(point: float, reps: np.ndarray, scale: float = 100.0, digits: int = 1, signed: bool = True) -> str:
+    from contrastalign.evaluation.bootstrap import interval
+
+    lo, hi = interval(reps)
+    if math.isnan(point) or math.isnan(lo):
+        return "n/a"
+    f = f"{{:{'+' if signed else ''}.{digits}f}}"
+    return f"{f.format(point * scale)} [{f.format(lo * scale)}, {f.format(hi * scale)}]"
+
+
+def _ratio_ci(point: float, reps: np.ndarray) -> str:
+    from contrastalign.evaluation.bootstrap import interval
+
+    lo, hi = interval(reps)
+    if not np.isfinite(point) or math.isnan(lo):
+        return "n/a"
+    return f"{point:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def _rce(clean, noisy):
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (clean - noisy) / clean
+
+
+def differences_table(panel: BootstrapPanel, labels: Sequence[str], reference: str) -> str:
+    """Each configuration minus ``reference``: mAP differences (points) clean and under each noisy
+    setting, and the ratio of RCEs, with paired 95 % bootstrap intervals."""
+    header = [
+        "configuration",
+        "Δ mAP clean",
+        f"Δ mAP {SPATIAL_KEY}",
+        f"Δ mAP {TEMPORAL_KEY}",
+        f"RCE ratio {SPATIAL_KEY}",
+        f"RCE ratio {TEMPORAL_KEY}",
+    ]
+    rows = []
+    ref_clean = panel.get(reference, "clean")
+    for label in labels:
+        if label == reference:
+            continue
+        row = [label]
+        mine_clean = panel.get(label, "clean")
+        for setting in ["clean"] + [f"{k}/{n}" for k, n in NOISY]:
+            a, b = panel.get(label, setting), panel.get(reference, setting)
+            row.append("n/a" if a is None or b is None else _ci(a[0] - b[0], a[1] - b[1]))
+        for kind, name in NOISY:
+            setting = f"{kind}/{name}"
+            a, b = panel.get(label, setting), panel.get(reference, setting)
+            if a is None or b is None or mine_clean is None or ref_clean is None:
+                row.append("n/a")
+                continue
+            point = _rce(mine_clean[0], a[0]) / _rce(ref_clean[0], b[0])
+            reps = _rce(mine_clean[1], a[1]) / _rce(ref_clean[1], b[1])
+            row.append(_ratio_ci(point, reps))
+        rows.append(row)
+    return _table(header, rows)
+
+
+def drops_table(panel: BootstrapPanel, labels: Sequence[str]) -> str:
+    """Each configuration's own loss under each noisy setting (clean minus noisy, points) and its
+    RCE, with paired 95 % bootstrap intervals (the same resample clean and noisy)."""
+    header = [
+        "configuration",
+        "mAP clean",
+        *[f"loss {n}" for _, n in NOISY],
+        *[f"RCE {n} %" for _, n in NOISY],
+    ]
+    rows = []
+    for label in labels:
+        clean = panel.get(label, "clean")
+        if clean is None:
+            continue
+        row = [label, _ci(clean[0], clean[1], signed=False)]
+        noisy = [panel.get(label, f"{k}/{n}") for k, n in NOISY]
+        row += ["n/a" if x is None else _ci(clean[0] - x[0], clean[1] - x[1]) for x in noisy]
+        row += [
+            "n/a" if x is None else _ci(_rce(clean[0], x[0]), _rce(clean[1], x[1]), signed=False)
+            for x in noisy
+        ]
+        rows.append(row)
+    return _table(header, rows)
+
+
+def acceptance_section(panel: BootstrapPanel, lidar_label: str, concat_label: str) -> str:
+    """The bench preset's acceptance: (a) concat - lidar_only clean, interval above 0; (b) concat's
+    loss under graphbev_code, interval above 0 and at least half of (a) (the interval of
+    loss - gain / 2 above 0)."""
+    lid, cat = panel.get(lidar_label, "clean"), panel.get(concat_label, "clean")
+    noisy = panel.get(concat_label, f"spatial/{SPATIAL_KEY}")
+    if lid is None or cat is None or noisy is None:
+        return (
+            "n/a: the runs lack the per-sample tables of lidar_only and concat, clean and under graphbev_code"
+        )
+    from contrastalign.evaluation.bootstrap import interval
+
+    gain, gain_r = cat[0] - lid[0], cat[1] - lid[1]
+    loss, loss_r = cat[0] - noisy[0], cat[1] - noisy[1]
+    half, half_r = loss - gain / 2, loss_r - gain_r / 2
+
+    def holds(reps):
+        return "holds" if interval(reps)[0] > 0 else "fails"
+
+    return "\n".join(
+        [
+            f"- (a) concat − lidar_only, clean: {_ci(gain, gain_r)} points: **{holds(gain_r)}** (interval above 0).",
+            f"- (b) concat's loss under {SPATIAL_KEY}: {_ci(loss, loss_r)} points: **{holds(loss_r)}** (interval "
+            f"above 0); loss − gain / 2: {_ci(half, half_r)}: **{holds(half_r)}** (at least half the clean gain).",
+        ]
+    )
+
+
+def _find_label(groups: dict[str, list[Run]], fusion: str) -> str | None:
+    """The configuration whose runs override ``fusion=<fusion>`` and nothing else that tells
+    configurations apart, if exactly one such exists."""
+    hits = [lb for lb, g in groups.items() if g[0].overrides.get("fusion") == fusion]
+    plain = [lb for lb in hits if lb == f"fusion={fusion}"]
+    return (plain or hits or [None])[0]
+
+
 # ----------------------------------------------------------------------------- plots
 def _plots(groups: dict[str, list[Run]], out: Path) -> list[Path]:
     import matplotlib
@@ -339,8 +530,17 @@ CSV_FIELDS = [
 ]
 
 
-def write_report(dirs: Sequence[str | Path], out_dir: str | Path | None = None) -> Path:
-    """Write report.md, report.csv and the PNG plots; returns the report.md path."""
+def write_report(
+    dirs: Sequence[str | Path],
+    out_dir: str | Path | None = None,
+    reference: str | None = None,
+    replicates: int = 1000,
+    seed: int = 0,
+) -> Path:
+    """Write report.md, report.csv and the PNG plots; returns the report.md path.
+
+    ``reference``: the configuration label the differences are taken against (default: the
+    ``fusion=concat`` one if any, else the first); ``replicates``/``seed``: the bootstrap's."""
     runs = find_runs(dirs)
     out = Path(out_dir) if out_dir is not None else Path(dirs[0])
     out.mkdir(parents=True, exist_ok=True)
@@ -376,6 +576,30 @@ def write_report(dirs: Sequence[str | Path], out_dir: str | Path | None = None) 
         f"## Ablations under {SPATIAL_KEY} (paper Tables 6-8)",
         ablation_table(groups),
     ]
+    panel = BootstrapPanel(groups, replicates, seed)
+    if panel.values:
+        labels = list(groups)
+        ref = reference if reference is not None else (_find_label(groups, "concat") or labels[0])
+        if ref not in groups:
+            raise ValueError(f"report: --reference {ref!r} is not a configuration; choose one of {labels}")
+        note = (
+            f"Paired bootstrap over the val samples ({panel.replicates} resamples, the same draws for every "
+            "run; a configuration's value is the mean over its runs): 95 % intervals in brackets. They cover "
+            "which samples were evaluated, not the spread between training runs (the std above)."
+        )
+        parts += [
+            "## Loss under misalignment, with 95 % intervals",
+            note,
+            drops_table(panel, labels),
+            f"## Differences against {ref}, with 95 % intervals",
+            differences_table(panel, labels, ref),
+        ]
+        lid, cat = _find_label(groups, "lidar_only"), _find_label(groups, "concat")
+        if lid and cat:
+            parts += [
+                "## The bench preset's acceptance (concat against lidar_only)",
+                acceptance_section(panel, lid, cat),
+            ]
     if plots:
         parts.append("## Plots\n" + "\n".join(f"![{p.stem}]({p.name})" for p in plots))
     path = out / "report.md"

@@ -37,10 +37,20 @@ from contrastalign.data.misalign import Corrupt, NoiseSetting
 from contrastalign.data.source import TemporalLagUnavailable
 from contrastalign.data.workers import worker_context
 from contrastalign.engine import distributed as dist_utils
+from contrastalign.evaluation.bootstrap import match_table
 from contrastalign.evaluation.breakdown import breakdown_metrics
 from contrastalign.evaluation.metrics import SampleGroundTruth, SamplePredictions, evaluate
 
-__all__ = ["predict_split", "evaluate_setting", "run_robustness", "rce", "write_metrics"]
+__all__ = ["predict_split", "evaluate_setting", "run_robustness", "rce", "write_metrics", "per_sample_path"]
+
+
+def per_sample_path(metrics_path: str | Path) -> Path:
+    """Where an evaluation's per-sample match tables (``evaluation/bootstrap.py``) sit beside its
+    metrics file: ``per_sample.npz`` beside ``metrics.json``, ``NAME.per_sample.npz`` beside
+    ``NAME.json``."""
+    p = Path(metrics_path)
+    return p.with_name("per_sample.npz") if p.name == "metrics.json" else p.with_suffix(".per_sample.npz")
+
 
 Predictor = Callable[[Batch], tuple[list, dict]]
 
@@ -196,9 +206,14 @@ def run_robustness(
     progress: bool = True,
     split: str = "val",
     dataset_fn: Callable[[Corrupt | None], object] | None = None,
+    tables: dict | None = None,
 ) -> dict:
     """Evaluate ``predictor`` on ``split`` under each setting; returns the metrics.json dict
     (complete on rank 0; other ranks return an empty dict).
+
+    ``tables``, if given, receives each setting's ``bootstrap.MatchTable`` under the setting's
+    key (``clean``, ``spatial/<name>``, ``temporal/<name>``; rank 0): what ``per_sample.npz``
+    holds for the report's paired bootstrap intervals.
 
     ``dataset_fn(corruption)`` builds the evaluation dataset (default: ``build_dataset(cfg, split,
     train=False, corruption=corruption)``); ``cfg`` needs ``eval`` (batch_size, num_workers,
@@ -245,6 +260,11 @@ def run_robustness(
             continue
         entry = evaluate_setting(results, with_breakdown=bool(cfg.eval.breakdown))
         entry["setting"] = setting.name
+        if tables is not None:
+            key = "clean" if setting.kind == "clean" else f"{setting.kind}/{setting.name}"
+            tables[key] = match_table(
+                {t: r["gt"] for t, r in results.items()}, {t: r["pred"] for t, r in results.items()}
+            )
         if setting.kind == "clean":
             metrics["clean"] = entry
         else:
