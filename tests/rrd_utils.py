@@ -18,15 +18,21 @@ def entity_components(path: str | Path) -> dict[str, set[str]]:
     return dict(out)
 
 
-def column_values(path: str | Path, entity: str, column: str) -> list:
-    """All values of one component column at one entity, in file order."""
+def column_values(path: str | Path, entity: str, column: str, timeline: str | None = None) -> list:
+    """All values of one component column at one entity, in file order; with ``timeline``, only
+    those logged on that timeline (e.g. ``frame`` for evaluation frames, ``step`` for training)."""
     vals = []
     for chunk in rc.RrdReader(str(path)).stream():
         if chunk.entity_path != entity:
             continue
         rb = chunk.to_record_batch()
-        if column in rb.schema.names:
+        if column not in rb.schema.names:
+            continue
+        if timeline is None:
             vals.extend(rb.column(column).to_pylist())
+        elif timeline in rb.schema.names:
+            times = rb.column(timeline).to_pylist()
+            vals.extend(v for v, t in zip(rb.column(column).to_pylist(), times) if t is not None)
     return vals
 
 

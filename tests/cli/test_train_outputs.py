@@ -97,7 +97,11 @@ def test_tensorboard_scalars_and_hparams(tiny_run, loss_names):
     assert all(0 < v <= 3e-3 * (1 + 1e-6) for v in lrs)  # below max lr (events store float32)
     assert all(e.value > 0 for e in acc.Scalars("train/samples_per_s"))
     assert [e.step for e in acc.Scalars("val/mAP")] == EVALS
-    assert {f"bev/{b}" for b in BEV_MAPS} <= set(acc.Tags()["images"])
+    # The BEV maps of the training steps that logger.viz_every picks (and step 1), and those of
+    # the first evaluation frame.
+    images = set(acc.Tags()["images"])
+    assert {f"bev/{b}" for b in BEV_MAPS} | {f"bev/eval_{b}" for b in BEV_MAPS} <= images
+    assert [e.step for e in acc.Images("bev/fused")] == [1, *EVALS]
 
     content = acc.PluginTagToContent("hparams")
     start = plugin_data_pb2.HParamsPluginData.FromString(content["_hparams_/session_start_info"])
@@ -139,6 +143,9 @@ def test_rerun_recording(tiny_run, loss_names):
     for name in BEV_MAPS:
         assert "Image:buffer" in ents[f"/bev/{name}"]
         assert sorted(_timeline(path, f"/bev/{name}", "frame")) == [0, 1, 2, 3]
+        # The training steps of logger.viz_every (and step 1), on the step timeline.
+        assert sorted(_timeline(path, f"/bev/{name}", "step")) == [1, *EVALS]
+    assert sorted(_timeline(path, "/world/gt_counterparts", "step")) == [1, *EVALS]
     # Loss curves on the step timeline; validation and final metrics as scalars too.
     for name in [*loss_names, "loss", "lr"]:
         assert "Scalars:scalars" in ents[f"/train/{name}"]
@@ -152,10 +159,10 @@ def test_rerun_recording(tiny_run, loss_names):
 
     # Frame 0 is validation sample 0: its GT boxes come from the dataset built here.
     sample = build_dataset(compose_config(TRAINED_ARGS), "val", train=False)[0]
-    centers = np.asarray(column_values(path, "/world/gt", "Boxes3D:centers")[0])
+    centers = np.asarray(column_values(path, "/world/gt", "Boxes3D:centers", "frame")[0])
     np.testing.assert_allclose(centers, sample.boxes[:, :3], atol=1e-4)
-    ids = column_values(path, "/world/gt", "Boxes3D:class_ids")[0]
-    labels = column_values(path, "/world/gt", "Boxes3D:labels")[0]
+    ids = column_values(path, "/world/gt", "Boxes3D:class_ids", "frame")[0]
+    labels = column_values(path, "/world/gt", "Boxes3D:labels", "frame")[0]
     assert list(ids) == list(sample.labels)
     assert labels == [CLASSES[i] for i in sample.labels]
     pred_ids = column_values(path, "/world/pred", "Boxes3D:class_ids")[0]
@@ -164,7 +171,7 @@ def test_rerun_recording(tiny_run, loss_names):
     for i, text in zip(pred_ids, pred_labels):
         cls, score = text.rsplit(" ", 1)
         assert cls == CLASSES[i] and 0.0 <= float(score) <= 1.0
-    n_points = len(np.asarray(column_values(path, "/world/lidar", "Points3D:positions")[0]))
+    n_points = len(np.asarray(column_values(path, "/world/lidar", "Points3D:positions", "frame")[0]))
     assert n_points == len(sample.points)
 
 

@@ -81,6 +81,7 @@ TRAINED_ARGS = [
     f"trainer.eval_every={TRAINED_EVERY}",
     "trainer.eval_samples=4",
     "logger.rerun_frames=2",
+    f"logger.viz_every={TRAINED_EVERY}",
     "eval.noise=[clean,spatial:dong2023:3]",
 ]
 

@@ -322,22 +322,23 @@ def _demo_batch(fusion, n=2, **over):
     return build_detector(cfg), collate([ds[i] for i in range(n)])
 
 
-@pytest.mark.parametrize("fusion", ["contrastalign", "instances_only"])
+@pytest.mark.parametrize("fusion", ["contrastalign", "instances_only", "contrastalign_local"])
 def test_detector_every_parameter_gets_a_gradient(fusion):
     model, batch = _demo_batch(fusion)
     model.train()
     losses = model(batch)
     assert all(torch.isfinite(v) for v in losses.values()), losses
-    if fusion == "contrastalign":
+    if fusion.startswith("contrastalign"):
         assert {"loss_align", "loss_lidar_instance_heatmap", "loss_camera_instance_bbox"} <= set(losses)
     sum(losses.values()).backward()
     missing = [n for n, p in model.named_parameters() if p.grad is None or not torch.isfinite(p.grad).all()]
     assert not missing, missing
 
 
+@pytest.mark.parametrize("fusion", ["contrastalign", "contrastalign_local"])
 @pytest.mark.parametrize("case", ["no_gt", "no_points", "far_camera"])
-def test_contrastalign_degenerate_inputs_stay_finite(case):
-    model, batch = _demo_batch("contrastalign")
+def test_contrastalign_degenerate_inputs_stay_finite(case, fusion):
+    model, batch = _demo_batch(fusion)
     if case == "no_gt":
         batch.gt_boxes = [b[:0] for b in batch.gt_boxes]
         batch.gt_labels = [b[:0] for b in batch.gt_labels]
@@ -355,9 +356,13 @@ def test_contrastalign_degenerate_inputs_stay_finite(case):
         dets, aux = model(batch)
     assert all(torch.isfinite(d.boxes).all() and torch.isfinite(d.scores).all() for d in dets)
     inst = aux["viz"]["instances"]
-    assert len(inst) == 2 and {"lidar_boxes", "camera_boxes", "match", "similarity", "candidates"} <= set(
-        inst[0]
-    )
+    assert len(inst) == 2 and {
+        "lidar_boxes",
+        "camera_boxes",
+        "candidate_xy",
+        "match_slot",
+        "similarity",
+    } <= set(inst[0])
 
 
 @settings(max_examples=15, deadline=None)
@@ -392,7 +397,7 @@ def test_avg_pool_bev_equals_avg_pool2d(stride):
     torch.testing.assert_close(gb, ga)
 
 
-@pytest.mark.parametrize("fusion", ["contrastalign", "instances_only"])
+@pytest.mark.parametrize("fusion", ["contrastalign", "instances_only", "contrastalign_local"])
 def test_sparse_instance_conv_equals_dense(fusion):
     """``instance_conv=sparse`` (the default) and ``dense`` give the same fused BEV (to float
     rounding; detections could swap near-tied peaks, so the BEVs are compared)."""

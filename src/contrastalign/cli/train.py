@@ -90,7 +90,7 @@ def train(
         init_model_from,
         load_checkpoint,
     )
-    from contrastalign.engine.hooks import CheckpointHook, EvalHook, LoggingHook, ProgressHook
+    from contrastalign.engine.hooks import CheckpointHook, EvalHook, LoggingHook, ProgressHook, TrainVizHook
     from contrastalign.engine.optim import build_optimizer, build_scheduler
     from contrastalign.engine.run import (
         autocast_dtype,
@@ -101,8 +101,10 @@ def train(
         seed_everything,
     )
     from contrastalign.engine.trainer import ResumableSampler, Trainer, check_resumable
+    from contrastalign.evaluation.bootstrap import save_tables
     from contrastalign.evaluation.robustness import (
         evaluate_setting,
+        per_sample_path,
         predict_split,
         run_robustness,
         write_metrics,
@@ -247,6 +249,8 @@ def train(
             hooks.append(EvalHook(int(cfg.trainer.eval_every), periodic_eval, ckpt_dir / "best.pt"))
         hooks.append(CheckpointHook(ckpt_dir, int(cfg.trainer.checkpoint_every)))
         hooks.append(LoggingHook(int(cfg.trainer.log_every)))
+        if int(cfg.logger.viz_every) > 0:
+            hooks.append(TrainVizHook(int(cfg.logger.viz_every)))
         hooks.append(ProgressHook(disable=not (cfg.trainer.progress and info.is_main)))
         trainer = Trainer(
             model,
@@ -286,6 +290,7 @@ def train(
 
         du.broadcast_module_state(model)
         model.eval()
+        tables: dict = {}
         metrics = run_robustness(
             lambda b: model(b),
             cfg,
@@ -294,6 +299,7 @@ def train(
             logger=logger,
             frames=int(cfg.logger.rerun_frames) if cfg.logger.rerun else 0,
             progress=progress,
+            tables=tables,
         )
         if info.is_main:
             metrics["run"] = {
@@ -305,6 +311,7 @@ def train(
                 "overhead_fraction": trainer.timer.overhead_fraction(),
             }
             write_metrics(metrics, out / "metrics.json")
+            save_tables(tables, per_sample_path(out / "metrics.json"))
             if logger is not None:
                 logger.log_hparams(_hparams(cfg), _final_metrics(metrics))
             print("\n" + format_metrics_table(metrics))

@@ -51,6 +51,9 @@ class LoggerConfig:
     rerun: bool = True
     # Evaluation frames written to the recording (points, images, boxes, BEV maps, instances).
     rerun_frames: int = 4
+    # Every this many training steps (and at step 1), the batch's first sample as the model saw
+    # it: BEV maps to both loggers, instances and matches to rerun's step timeline; 0 = off.
+    viz_every: int = 0
 
 
 @dataclass

@@ -15,6 +15,8 @@ from hydra.core.config_store import ConfigStore
 class ConcatFusionConfig:
     _target_: str = "contrastalign.models.fusion.concat.ConcatFusion"
     out_channels: int = 256  # BEVFusion ConvFuser output
+    # Training-time dropout of the camera BEV into the fuser, per sample (0 = BEVFusion).
+    camera_dropout: float = 0.0
 
 
 @dataclass
@@ -64,6 +66,43 @@ class ContrastAlignFusionConfig:
     splat_radius_cells: int = 4
     viz_score_threshold: float = 0.1
     instance_conv: str = "sparse"
+    oracle: str = "none"
+    oracle_radius: float = 2.0
+    camera_dropout: float = 0.0
+
+
+@dataclass
+class ContrastAlignLocalFusionConfig:
+    """ContrastAlign-local (docs/methods.md); every default's source is in conf/fusion/contrastalign_local.yaml."""
+
+    _target_: str = "contrastalign.models.fusion.contrastalign_local.ContrastAlignLocalFusion"
+    out_channels: int = 256
+    xbound: list[float] = field(default_factory=lambda: [-54.0, 54.0, 0.6])
+    ybound: list[float] = field(default_factory=lambda: [-54.0, 54.0, 0.6])
+    temperature: float = 0.1
+    loss_weight: float = 0.1
+    search_radius: float = 8.0
+    offset_step: float = 1.6
+    score_threshold: float = 0.1
+    null_candidate: bool = True
+    label_sigma: float = 0.8
+    gt_anchors: bool = True
+    assign_radius: float = 2.0
+    detach_attention: bool = True
+    num_proposals: int = 200
+    peak_kernel: int = 5
+    proposal_channels: int = 64
+    proposal_stride: int = 1
+    embed_dim: int = 128
+    embed_hidden: int = 256
+    instance_channels: int = 64
+    instance_loss_weight: float = 1.0
+    splat_sigma_scale: float = 0.5
+    splat_radius_cells: int = 4
+    viz_score_threshold: float = 0.1
+    instance_conv: str = "sparse"
+    oracle: str = "none"
+    camera_dropout: float = 0.0
 
 
 @dataclass
@@ -81,8 +120,10 @@ class InstancesOnlyFusionConfig:
     splat_sigma_scale: float = 0.5
     splat_radius_cells: int = 4
     instance_conv: str = "sparse"
+    camera_dropout: float = 0.0
 
 
 def register_instances(cs: ConfigStore) -> None:
     cs.store(group="fusion", name="contrastalign_schema", node=ContrastAlignFusionConfig)
     cs.store(group="fusion", name="instances_only_schema", node=InstancesOnlyFusionConfig)
+    cs.store(group="fusion", name="contrastalign_local_schema", node=ContrastAlignLocalFusionConfig)

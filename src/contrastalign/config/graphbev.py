@@ -52,6 +52,8 @@ class GraphBEVFusionConfig:
     # (continuous, applied with grid_sample). Not given by the paper; GraphBEV's released code
     # rolls the camera BEV by 0..5 whole cells.
     max_shift_cells: float = 3.0
+    # Training-time dropout of the camera BEV into the fuser (0 = GraphBEV; see concat's).
+    camera_dropout: float = 0.0
     # Weight of loss_global_align, the L1 between the predicted offset and the known shift
     # (the paper gives none; its released code defines an MSE loss that it never calls).
     align_loss_weight: float = 1.0

@@ -22,7 +22,7 @@ from contrastalign.engine.distributed import broadcast_module_state, broadcast_o
 if TYPE_CHECKING:
     from contrastalign.engine.trainer import Trainer
 
-__all__ = ["Hook", "CheckpointHook", "EvalHook", "LoggingHook", "ProgressHook"]
+__all__ = ["Hook", "CheckpointHook", "EvalHook", "LoggingHook", "ProgressHook", "TrainVizHook", "train_frame"]
 
 
 class Hook:
@@ -117,26 +117,36 @@ class EvalHook(Hook):
 class LoggingHook(Hook):
     """Every ``every`` steps: each loss term, the total, lr, samples/s and the share of the loop's
     wall time spent outside forward/backward/step (data wait + hooks), both over the steps since
-    the previous log."""
+    the previous log; and the model's diagnostics (``Trainer.last_stats``, e.g. ContrastAlign's
+    ``align/positives``, ``align/gt_positive_share``, ``align/margin``), averaged over the steps
+    since the previous log that reported each."""
 
     def __init__(self, every: int):
         self.every = max(1, int(every))
         self._t0 = time.perf_counter()
         self._samples = 0
         self._timer0 = (0.0, 0.0)
+        self._stats: dict[str, list[float]] = {}
 
     def before_train(self) -> None:
         self._t0 = time.perf_counter()
         self._samples = 0
         self._timer0 = (self.trainer.timer.compute, self.trainer.timer.total)
+        self._stats = {}
 
     def after_step(self) -> None:
         t = self.trainer
         self._samples += t.last_batch_size * t.dist.world_size
+        for k, v in t.last_stats.items():
+            acc = self._stats.setdefault(k, [0.0, 0.0])
+            acc[0] += float(v)
+            acc[1] += 1.0
         if t.step % self.every != 0 or t.logger is None:
             return
         now = time.perf_counter()
         scalars = {f"train/{k}": v for k, v in t.last_losses.items()}
+        scalars.update({f"train/{k}": total / n for k, (total, n) in self._stats.items()})
+        self._stats = {}
         scalars["train/lr"] = t.optimizer.param_groups[0]["lr"]
         scalars["train/samples_per_s"] = self._samples / max(now - self._t0, 1e-9)
         # Over the steps since the last log (the cumulative share hides a slow phase).
@@ -217,3 +227,54 @@ class ProgressHook(Hook):
         if self.bar is not None:
             self.bar.close()
             self.bar = None
+
+
+def train_frame(batch, i: int, aux: dict) -> dict:
+    """What the visualisation hook hands a logger for sample ``i`` of a training batch (NumPy,
+    augmented LiDAR frame): ``points`` (N, 5), ``gt_boxes`` (M, 9), ``gt_labels`` (M,),
+    ``gt_counterparts`` (M, 3), ``bev`` name -> (C, H, W) (camera, lidar, fused, heatmap, those the
+    model has) and ``instances`` (the fusion's viz entry for this sample, if it has one)."""
+    n = int(batch.points_mask[i].sum())
+    frame = {
+        "points": batch.points[i, :n].cpu().numpy(),
+        "gt_boxes": batch.gt_boxes[i].cpu().numpy(),
+        "gt_labels": batch.gt_labels[i].cpu().numpy(),
+        "gt_counterparts": batch.counterparts(i).cpu().numpy(),
+        "bev": {
+            k: aux[k][i].detach().float().cpu().numpy()
+            for k in ("camera", "lidar", "fused", "heatmap")
+            if aux.get(k) is not None
+        },
+    }
+    viz = aux.get("viz") or {}
+    if "instances" in viz and i < len(viz["instances"]):
+        frame["instances"] = viz["instances"][i]
+    return frame
+
+
+class TrainVizHook(Hook):
+    """Every ``every`` steps (and at step 1), the training batch's first sample as the model saw
+    it at that step: its BEV maps, and for the instance fusions the proposals, positives,
+    negatives and matches, to the logger (``log_train_frame``: rerun on the ``step`` timeline,
+    TensorBoard images at that step). Scrubbing through the steps shows the alignment form, or
+    fail to. The model builds this data only on these steps (``FusionDetector.capture_train_viz``)."""
+
+    def __init__(self, every: int):
+        self.every = int(every)
+
+    def _due(self, step: int) -> bool:
+        return self.every > 0 and (step == 1 or step % self.every == 0)
+
+    def before_step(self) -> None:
+        t = self.trainer
+        if hasattr(t.model, "capture_train_viz"):
+            t.model.capture_train_viz = t.logger is not None and self._due(t.step + 1)
+
+    def after_step(self) -> None:
+        t = self.trainer
+        aux = getattr(t.model, "last_train_aux", None)
+        if t.logger is None or not self._due(t.step) or aux is None or t.last_batch is None:
+            return
+        t.logger.log_train_frame(t.step, train_frame(t.last_batch, 0, aux))
+        t.model.capture_train_viz = False
+        t.model.last_train_aux = None

@@ -38,8 +38,13 @@ KNOBS = ("tau", "k", "temperature")
 # section, and a knob the fusion ignores (``k`` for concat) does not change the model.
 MODEL_SECTIONS = ("backbone", "view_transform", "lidar", "fusion", "head", "grid", "image")
 # Model keys that leave the weights alone and act at inference only: an evaluation may change
-# them (ContrastAlign's retrieval threshold, the recording's score filter).
-INFERENCE_KEYS = ("fusion.match_threshold", "fusion.viz_score_threshold")
+# them (ContrastAlign's retrieval threshold, the recording's score filter, the oracle).
+INFERENCE_KEYS = (
+    "fusion.match_threshold",
+    "fusion.viz_score_threshold",
+    "fusion.oracle",
+    "fusion.oracle_radius",
+)
 # Keys that fix the optimisation trajectory. A resume restores the optimiser and the scheduler
 # from the checkpoint, so a changed lr or schedule would be silently ignored, a changed
 # max_steps would break the one-cycle schedule part-way, and a changed batch size or seed would

@@ -158,6 +158,10 @@ class Trainer:
         self.epoch = 0
         self.failed = False
         self.last_losses: dict[str, float] = {}
+        # The model's scalar diagnostics of the last step (``FusionDetector.last_stats``) and
+        # the last batch itself (hooks read them; the batch is freed with the next one).
+        self.last_stats: dict[str, float] = {}
+        self.last_batch = None
         self.last_batch_size = 0
         self.timer = StepTimer()
         self.hooks: list[Hook] = []
@@ -253,6 +257,8 @@ class Trainer:
         self.scheduler.step()
         values["loss"] = float(total.detach())
         self.last_losses = values
+        self.last_stats = dict(getattr(self.model, "last_stats", None) or {})
+        self.last_batch = batch
         self.last_batch_size = batch.batch_size
         self.timer.compute += time.perf_counter() - t0
 

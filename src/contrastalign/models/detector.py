@@ -5,10 +5,12 @@ Data flow (shapes for B samples, 6 cameras):
     points (B, N, 5)       -> LiDAR encoder                                          -> LiDAR BEV  (B, C_lid, Hb, Wb)
     fusion(camera BEV, LiDAR BEV, batch) -> fused BEV (B, C_f, Hb, Wb) -> head (decoder + TransFusion/CenterPoint)
 
-Training returns a dict of named, weighted losses (the trainer sums them). Evaluation returns
-``(detections, aux)``: one ``Detections`` per sample in the LiDAR frame, and ``aux`` with the BEV
-maps (``camera``, ``lidar``, ``fused``, ``heatmap``; (B, C, Hb, Wb) tensors) and the fusion's ``viz``.
-A branch the fusion does not use is neither built nor run.
+Training returns a dict of named, weighted losses (the trainer sums them); the fusion's scalar
+diagnostics of that forward are left in ``last_stats``, and, when ``capture_train_viz`` is set,
+the same ``aux`` as in evaluation in ``last_train_aux`` (the trainer's visualisation hook reads
+both). Evaluation returns ``(detections, aux)``: one ``Detections`` per sample in the LiDAR frame,
+and ``aux`` with the BEV maps (``camera``, ``lidar``, ``fused``, ``heatmap``; (B, C, Hb, Wb)
+tensors) and the fusion's ``viz``. A branch the fusion does not use is neither built nor run.
 """
 
 from __future__ import annotations
@@ -31,6 +33,9 @@ class FusionDetector(nn.Module):
         self.lidar_encoder = lidar_encoder
         self.fusion = fusion
         self.head = head
+        self.last_stats: dict[str, float] = {}
+        self.capture_train_viz = False
+        self.last_train_aux: dict | None = None
 
     def camera_bev(self, batch: Batch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         B, N = batch.images.shape[:2]
@@ -49,18 +54,26 @@ class FusionDetector(nn.Module):
             losses.update(vt_losses)
         if self.fusion.needs_lidar:
             lidar_bev = self.lidar_encoder(batch)
+        # Instance fusions build their per-sample viz data only when someone will read it.
+        self.fusion.want_viz = not self.training or self.capture_train_viz
         fused = self.fusion(cam_bev, lidar_bev, batch)
         preds = self.head(fused.bev)
-        if self.training:
-            losses.update(fused.losses)
-            losses.update(self.head.loss(preds, batch))
-            return losses
-        detections: list[Detections] = self.head.decode(preds)
         aux = {"fused": fused.bev, "heatmap": preds.get("heatmap"), "viz": fused.viz}
         if cam_bev is not None:
             aux["camera"] = cam_bev
         if lidar_bev is not None:
             aux["lidar"] = lidar_bev
+        if self.training:
+            self.last_stats = dict(fused.stats)
+            self.last_train_aux = (
+                {k: (v.detach() if torch.is_tensor(v) else v) for k, v in aux.items()}
+                if (self.capture_train_viz)
+                else None
+            )
+            losses.update(fused.losses)
+            losses.update(self.head.loss(preds, batch))
+            return losses
+        detections: list[Detections] = self.head.decode(preds)
         return detections, aux
 
 

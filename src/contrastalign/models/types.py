@@ -30,11 +30,14 @@ class FusionOutput:
     bev: (B, C_fused, H, W).
     losses: named, already-weighted auxiliary losses (empty in eval).
     viz: visualisation data for the loggers (e.g. ContrastAlign instance matches), per sample.
+    stats: named scalar diagnostics of this forward (floats, no graph; e.g. the contrastive
+        loss's positive count and margin), logged by the trainer beside the losses.
     """
 
     bev: torch.Tensor
     losses: dict[str, torch.Tensor] = field(default_factory=dict)
     viz: dict = field(default_factory=dict)
+    stats: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass

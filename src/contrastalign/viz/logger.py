@@ -31,6 +31,8 @@ class Logger(Protocol):
 
     def log_eval_frame(self, frame: int, data: EvalFrame) -> None: ...
 
+    def log_train_frame(self, step: int, data: dict) -> None: ...
+
     def log_hparams(self, hparams: dict[str, Any], metrics: dict[str, float]) -> None: ...
 
     def close(self) -> None: ...
@@ -51,6 +53,10 @@ class MultiLogger:
     def log_eval_frame(self, frame, data):
         for lg in self.loggers:
             lg.log_eval_frame(frame, data)
+
+    def log_train_frame(self, step, data):
+        for lg in self.loggers:
+            lg.log_train_frame(step, data)
 
     def log_hparams(self, hparams, metrics):
         for lg in self.loggers:

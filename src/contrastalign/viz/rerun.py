@@ -9,12 +9,14 @@ Entity layout (fixed; tests and the default blueprint rely on it):
 - ``world/gt``                  GT boxes (class colours, labels)
 - ``world/pred``                predicted boxes (class colours, "class score" labels)
 - ``world/instances/...``       ContrastAlign instance matches (see ``log_instances``)
+- ``world/gt_counterparts``     training steps: where the camera branch sees each GT object
 - ``bev/<name>``                BEV maps as images (camera, lidar, fused, heatmap)
 - ``train/<loss>``, ``eval/<metric>``  scalars (``train/``: every logged step; ``eval/``: the
                                 final metrics, at the last training step); periodic validation
                                 metrics go to ``val/<metric>``
 
-Timelines: ``step`` (training) and ``frame`` (evaluation frames).
+Timelines: ``step`` (training: scalars, and every ``logger.viz_every`` steps the batch's first
+sample with its BEV maps and instances) and ``frame`` (evaluation frames).
 """
 
 from __future__ import annotations
@@ -193,49 +195,47 @@ class RerunRecorder:
         self.log_boxes("world/gt", sample.boxes, sample.labels)
 
     def log_instances(self, viz: dict, frame: int | None = None) -> None:
-        """ContrastAlign instance matches, from a fusion's ``viz`` dict for one sample.
+        """An instance fusion's proposals, candidates and matches, from its ``viz`` entry for one
+        sample (``ContrastAlignFusion._viz``, ``ContrastAlignLocalFusion._viz``).
 
-        Keys (NumPy arrays, LiDAR frame): ``lidar_boxes`` (N, >=7), ``camera_boxes`` (M, >=7),
-        ``match`` (N,) chosen camera index or -1, ``similarity`` (N,), ``candidates`` (N, K)
-        camera indices or -1; training only: ``positives`` (P, 2) (lidar, camera) pairs,
-        ``negatives`` (P, K) camera indices.
+        Keys (NumPy arrays, LiDAR frame): ``lidar_boxes`` (N, >=7); ``camera_boxes`` (M, >=7)
+        (optional: camera proposals); ``candidate_xy`` (N, K, 2) each LiDAR instance's retrieval
+        candidates (NaN padding), ``match_slot`` (N,) the chosen one or -1, ``similarity`` (N,);
+        training only: ``train_lidar_xy`` (P, 2) the loss's anchors, ``train_positive_xy`` (P, 2)
+        their positives (NaN: none), ``train_negative_xy`` (P, K', 2) their negatives (NaN
+        padding). Matches are lines from a LiDAR instance to its match, labelled with the
+        similarity and coloured from red (0) to green (1); candidates are thin grey lines.
         """
         if frame is not None:
             self.set_frame(frame)
-        lb = np.asarray(viz.get("lidar_boxes", np.zeros((0, 9))), dtype=np.float64)
-        cb = np.asarray(viz.get("camera_boxes", np.zeros((0, 9))), dtype=np.float64)
+        lb = np.asarray(viz.get("lidar_boxes", np.zeros((0, 9))), dtype=np.float64).reshape(-1, 9)
+        cb = np.asarray(viz.get("camera_boxes", np.zeros((0, 9))), dtype=np.float64).reshape(-1, 9)
         z = 0.2
 
-        def centres(b):
-            return np.c_[b[:, :2], np.full(len(b), z)] if len(b) else np.zeros((0, 3))
+        def lift(xy):
+            xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+            return np.c_[xy, np.full(len(xy), z)]
 
-        lc, cc = centres(lb), centres(cb)
+        lc = lift(lb[:, :2])
         self.rec.log("world/instances/lidar", rr.Points3D(lc, colors=[0, 200, 255], radii=0.25))
-        self.rec.log("world/instances/camera", rr.Points3D(cc, colors=[255, 120, 0], radii=0.25))
-        if len(lb):
-            self.rec.log(
-                "world/instances/lidar_boxes",
-                rr.Boxes3D(
-                    centers=lb[:, :3],
-                    half_sizes=lb[:, 3:6] / 2,
-                    quaternions=_yaw_quaternions_xyzw(lb[:, 6]),
-                    colors=[0, 200, 255],
-                ),
-            )
-        if len(cb):
-            self.rec.log(
-                "world/instances/camera_boxes",
-                rr.Boxes3D(
-                    centers=cb[:, :3],
-                    half_sizes=cb[:, 3:6] / 2,
-                    quaternions=_yaw_quaternions_xyzw(cb[:, 6]),
-                    colors=[255, 120, 0],
-                ),
-            )
-        match = np.asarray(viz.get("match", np.full(len(lb), -1))).reshape(-1)
+        self.rec.log("world/instances/camera", rr.Points3D(lift(cb[:, :2]), colors=[255, 120, 0], radii=0.25))
+        for name, boxes, colour in (("lidar_boxes", lb, [0, 200, 255]), ("camera_boxes", cb, [255, 120, 0])):
+            if len(boxes):
+                self.rec.log(
+                    f"world/instances/{name}",
+                    rr.Boxes3D(
+                        centers=boxes[:, :3],
+                        half_sizes=boxes[:, 3:6] / 2,
+                        quaternions=_yaw_quaternions_xyzw(boxes[:, 6]),
+                        colors=colour,
+                    ),
+                )
+        cand = np.asarray(viz.get("candidate_xy", np.zeros((len(lb), 0, 2))), dtype=np.float64)
+        cand = cand.reshape(len(lb), -1, 2)
+        slot = np.asarray(viz.get("match_slot", np.full(len(lb), -1))).reshape(-1)
         sim = np.asarray(viz.get("similarity", np.zeros(len(lb)))).reshape(-1)
-        sel = np.flatnonzero(match >= 0)
-        strips = [np.stack([lc[i], cc[match[i]]]) for i in sel]
+        sel = np.flatnonzero(slot >= 0)
+        strips = [np.stack([lc[i], lift(cand[i, slot[i]])[0]]) for i in sel]
         colours = [
             (int(255 * (1 - max(0.0, min(1.0, sim[i])))), int(255 * max(0.0, min(1.0, sim[i]))), 60)
             for i in sel
@@ -244,21 +244,40 @@ class RerunRecorder:
             "world/instances/matches",
             rr.LineStrips3D(strips, colors=colours, labels=[f"{sim[i]:.2f}" for i in sel], radii=0.08),
         )
-        cand = np.asarray(viz.get("candidates", np.zeros((len(lb), 0), dtype=np.int64)))
-        cstrips = [np.stack([lc[i], cc[j]]) for i in range(len(cand)) for j in cand[i] if j >= 0]
+        cstrips = [
+            np.stack([lc[i], lift(c)[0]]) for i in range(len(cand)) for c in cand[i] if np.isfinite(c).all()
+        ]
         self.rec.log(
             "world/instances/candidates", rr.LineStrips3D(cstrips, colors=[150, 150, 150], radii=0.02)
         )
-        if "positives" in viz:
-            pos = np.asarray(viz["positives"]).reshape(-1, 2)
+        if "train_lidar_xy" in viz:
+            anchors = lift(viz["train_lidar_xy"])
+            pos = np.asarray(viz["train_positive_xy"], dtype=np.float64).reshape(-1, 2)
+            neg = np.asarray(viz["train_negative_xy"], dtype=np.float64).reshape(len(pos), -1, 2)
             self.rec.log(
                 "world/instances/positives",
-                rr.LineStrips3D([np.stack([lc[a], cc[b]]) for a, b in pos], colors=[0, 255, 0], radii=0.05),
+                rr.LineStrips3D(
+                    [
+                        np.stack([anchors[p], lift(pos[p])[0]])
+                        for p in range(len(pos))
+                        if np.isfinite(pos[p]).all()
+                    ],
+                    colors=[0, 255, 0],
+                    radii=0.05,
+                ),
             )
-            neg = np.asarray(viz.get("negatives", np.zeros((len(pos), 0), dtype=np.int64)))
-            nstrips = [np.stack([cc[pos[p, 1]], cc[j]]) for p in range(len(neg)) for j in neg[p] if j >= 0]
             self.rec.log(
-                "world/instances/negatives", rr.LineStrips3D(nstrips, colors=[255, 0, 0], radii=0.03)
+                "world/instances/negatives",
+                rr.LineStrips3D(
+                    [
+                        np.stack([anchors[p], lift(q)[0]])
+                        for p in range(len(neg))
+                        for q in neg[p]
+                        if np.isfinite(q).all()
+                    ],
+                    colors=[255, 0, 0],
+                    radii=0.03,
+                ),
             )
 
     def close(self) -> None:
@@ -301,6 +320,22 @@ class RerunLogger:
         )
         r.log_boxes("world/gt", data["gt_boxes"], data["gt_labels"])
         r.log_boxes("world/pred", data["pred_boxes"], data["pred_labels"], data["pred_scores"])
+        for name, m in (data.get("bev") or {}).items():
+            r.log_bev(name, m)
+        if data.get("instances"):
+            r.log_instances(data["instances"])
+
+    def log_train_frame(self, step: int, data) -> None:
+        """A training step as the model saw it (``engine/hooks.py:train_frame``), on the ``step``
+        timeline: the LiDAR points, GT boxes and their camera counterparts, the BEV maps, and an
+        instance fusion's proposals, positives, negatives and matches."""
+        r = self.recorder
+        r.set_step(step)
+        r.log_points(data["points"])
+        r.log_boxes("world/gt", data["gt_boxes"], data["gt_labels"])
+        cp = np.asarray(data.get("gt_counterparts", np.zeros((0, 3))), dtype=np.float64).reshape(-1, 3)
+        cp = cp[np.isfinite(cp).all(1)]
+        r.rec.log("world/gt_counterparts", rr.Points3D(cp, colors=[255, 0, 255], radii=0.3))
         for name, m in (data.get("bev") or {}).items():
             r.log_bev(name, m)
         if data.get("instances"):

@@ -32,9 +32,15 @@ class TensorBoardLogger:
             self.writer.add_image(f"bev/{name}", bev_to_rgb(m), global_step=int(step), dataformats="HWC")
 
     def log_eval_frame(self, frame: int, data) -> None:
-        # Frames go to rerun; TensorBoard gets the BEV maps of the first frame only.
+        # Frames go to rerun; TensorBoard gets the BEV maps of the first frame only, apart from
+        # the training steps' (log_train_frame).
         if frame == 0 and data.get("bev"):
-            self.log_bev(data["bev"], step=0)
+            self.log_bev({f"eval_{k}": v for k, v in data["bev"].items()}, step=0)
+
+    def log_train_frame(self, step: int, data) -> None:
+        """The BEV maps of a training step (``engine/hooks.py:TrainVizHook``) as images at that step."""
+        if data.get("bev"):
+            self.log_bev(data["bev"], step=step)
 
     def log_hparams(self, hparams: dict[str, Any], metrics: dict[str, float]) -> None:
         clean = {k: _hparam_value(v) for k, v in hparams.items()}

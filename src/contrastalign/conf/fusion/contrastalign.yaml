@@ -27,3 +27,5 @@ splat_sigma_scale: 0.5      # Gaussian footprint: std = 0.5 * half-length / half
 splat_radius_cells: 4
 viz_score_threshold: 0.1    # proposals below this score are not sent to the recording
 instance_conv: sparse      # sparse: instance channels convolved on their footprints only; dense: the plain fuser(cat) (same result)
+oracle: none               # evaluation only: none | candidate (the true camera counterpart joins the K candidates) | match (forced to it)
+oracle_radius: 2.0         # the oracle: a LiDAR proposal lies on the GT object whose centre is nearest, within this (m)

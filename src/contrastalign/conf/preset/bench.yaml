@@ -36,3 +36,4 @@ eval:
   max_samples: null
 logger:
   rerun_frames: 4
+  viz_every: 100

@@ -32,3 +32,5 @@ trainer:
 eval:
   noise: [clean, "spatial:dong2023:3", "temporal:3"]
   max_samples: 32
+logger:
+  viz_every: 50

@@ -18,7 +18,24 @@ from torch import nn
 
 from contrastalign.models.types import FusionOutput
 
-__all__ = ["Fusion", "ConvFuser", "ConcatFusion", "LidarOnlyFusion", "CameraOnlyFusion"]
+__all__ = ["Fusion", "ConvFuser", "ConcatFusion", "LidarOnlyFusion", "CameraOnlyFusion", "drop_camera"]
+
+
+def drop_camera(camera_bev: torch.Tensor, p: float, training: bool) -> torch.Tensor:
+    """Camera-BEV dropout: in training, each sample's dense camera BEV (B, C, H, W) is zeroed
+    on its way into the fuser with probability ``p`` (not rescaled: at inference the fuser sees
+    it whole). A fuser trained this way cannot count on the dense camera BEV; an instance
+    fusion's aligned features, sampled from the undropped map, still carry the camera."""
+    if not training or p <= 0:
+        return camera_bev
+    keep = (torch.rand(camera_bev.shape[0], device=camera_bev.device) >= p).to(camera_bev.dtype)
+    return camera_bev * keep[:, None, None, None]
+
+
+def check_dropout(p: float) -> float:
+    if not 0.0 <= float(p) < 1.0:
+        raise ValueError(f"fusion.camera_dropout must be in [0, 1), got {p}")
+    return float(p)
 
 
 class Fusion(nn.Module, abc.ABC):
@@ -29,6 +46,9 @@ class Fusion(nn.Module, abc.ABC):
     # is (every fuser here takes ``cat([camera_bev, lidar_bev, ...])``); None without a LiDAR
     # input. ``trainer.init_fuser=lidar`` copies a LiDAR-only fuser into them.
     lidar_input: tuple[int, int] | None = None
+    # Set by the detector before each forward: whether the caller reads ``FusionOutput.viz``
+    # (always in evaluation; in training only on the visualisation hook's steps).
+    want_viz: bool = True
 
     @abc.abstractmethod
     def forward(self, camera_bev, lidar_bev, batch, targets=None) -> FusionOutput:
@@ -47,15 +67,20 @@ class ConvFuser(nn.Sequential):
 
 
 class ConcatFusion(Fusion):
-    """``fusion=concat``: ConvFuser on ``cat([camera_bev, lidar_bev])``."""
+    """``fusion=concat``: ConvFuser on ``cat([camera_bev, lidar_bev])``; ``camera_dropout``:
+    training-time dropout of the camera BEV (``drop_camera``; 0 = BEVFusion)."""
 
-    def __init__(self, camera_channels: int, lidar_channels: int, out_channels: int = 256):
+    def __init__(
+        self, camera_channels: int, lidar_channels: int, out_channels: int = 256, camera_dropout: float = 0.0
+    ):
         super().__init__()
         self.out_channels = int(out_channels)
+        self.camera_dropout = check_dropout(camera_dropout)
         self.fuser = ConvFuser(camera_channels + lidar_channels, out_channels)
         self.lidar_input = (int(camera_channels), int(camera_channels) + int(lidar_channels))
 
     def forward(self, camera_bev, lidar_bev, batch, targets=None) -> FusionOutput:
+        camera_bev = drop_camera(camera_bev, self.camera_dropout, self.training)
         return FusionOutput(bev=self.fuser(torch.cat([camera_bev, lidar_bev], dim=1)))
 
 

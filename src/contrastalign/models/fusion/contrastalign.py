@@ -30,6 +30,11 @@ GT boxes may be added to both proposal sets in training (``gt_rois``; jittered f
 set) so that the contrastive loss has positives before the proposal heads are trained. They are
 used for the loss only: retrieval and fusion use the predicted proposals, as at inference.
 
+The oracle (``oracle``, evaluation only; ``docs/methods.md``): each LiDAR proposal on a GT
+object is also offered that object's true camera counterpart (``Batch.counterparts``), an RoI at
+the place where the camera branch put the object: ``candidate`` adds it to the K candidates,
+``match`` forces the match to it with weight 1. That is the ceiling of what retrieval can give.
+
 Speed (``docs/performance.md``; the results are the same to float rounding):
 - one RoI-feature and embedding pass serves both the loss and the retrieval: the GT RoIs are
   appended after the predicted proposals, so the retrieval reads the first rows;
@@ -49,7 +54,7 @@ from torch import Tensor, nn
 
 from contrastalign.geometry.grid import BEVGrid
 from contrastalign.geometry.iou import rotated_iou_bev
-from contrastalign.models.fusion.concat import ConvFuser, Fusion
+from contrastalign.models.fusion.concat import ConvFuser, Fusion, check_dropout, drop_camera
 from contrastalign.models.fusion.instances import (
     ProposalHead,
     Proposals,
@@ -66,6 +71,8 @@ __all__ = [
     "knn_negatives",
     "info_nce",
     "retrieve",
+    "oracle_rois",
+    "ORACLE",
     "ContrastAlignFusion",
     "InstancesOnlyFusion",
 ]
@@ -188,6 +195,33 @@ def _jitter_boxes(boxes: Tensor, centre_std: float, size_std: float, yaw_std: fl
     return out
 
 
+# The oracle evaluation: none | candidate (the true counterpart joins the candidates) | match
+# (the match is forced to it).
+ORACLE = ("none", "candidate", "match")
+
+
+def oracle_rois(lidar_boxes: Tensor, valid: Tensor, batch, radius: float) -> tuple[Tensor, Tensor]:
+    """Each LiDAR proposal's oracle RoI: its box moved to the camera counterpart of the GT object
+    it lies on (the nearest GT centre within ``radius`` metres).
+
+    Args: lidar_boxes (B, N, >=7), valid (B, N); ``batch.gt_boxes`` and ``batch.counterparts(b)``.
+    Returns: (boxes (B, N, 9) at the counterparts, ok (B, N) bool: on an object whose
+        counterpart is known).
+    """
+    boxes = lidar_boxes.clone()
+    ok = torch.zeros_like(valid)
+    for b in range(len(boxes)):
+        gt = batch.gt_boxes[b].to(boxes.device, boxes.dtype)
+        if len(gt) == 0:
+            continue
+        cp = batch.counterparts(b).to(boxes.device, boxes.dtype)
+        d = torch.cdist(boxes[b, :, :2].float(), gt[:, :2].float())  # (N, G)
+        dist, g = d.min(1)
+        ok[b] = valid[b] & (dist <= radius) & torch.isfinite(cp[g]).all(1)
+        boxes[b, :, :2] = torch.where(ok[b, :, None], cp[g, :2], boxes[b, :, :2])
+    return boxes, ok
+
+
 # ----------------------------------------------------------------------------- modules
 INSTANCE_CONV = ("sparse", "dense")
 
@@ -199,6 +233,8 @@ class _InstanceBase(Fusion):
     ``instance_conv``: ``sparse`` (default) convolves the instance channels on their footprints
     only; ``dense`` splats them into (B, C, H, W) maps and runs the fuser on the concatenation.
     Both give the same output to float rounding; ``benchmarks/contrastalign_overhead.py`` times them.
+    ``camera_dropout``: training-time dropout of the dense camera BEV into the fuser
+    (``concat.drop_camera``); the instance path keeps reading the whole camera BEV.
     """
 
     def __init__(
@@ -217,8 +253,10 @@ class _InstanceBase(Fusion):
         splat_radius_cells: int,
         proposal_stride: int = 1,
         instance_conv: str = "sparse",
+        camera_dropout: float = 0.0,
     ):
         super().__init__()
+        self.camera_dropout = check_dropout(camera_dropout)
         if instance_conv not in INSTANCE_CONV:
             raise ValueError(f"instance_conv must be one of {INSTANCE_CONV}, got {instance_conv!r}")
         self.instance_conv = instance_conv
@@ -263,6 +301,8 @@ class _InstanceBase(Fusion):
         Args: dense: (B, C_j, H, W) BEVs; instances: (values (B, N, C_i), boxes (B, N, >=7),
             weights (B, N)) per instance set. Returns (B, out_channels, H, W).
         """
+        # dense[0] is the camera BEV: only its way into the fuser is dropped.
+        dense = [drop_camera(dense[0], self.camera_dropout, self.training), *dense[1:]]
         if self.instance_conv == "dense":
             return self.fuser(torch.cat([*dense, *(self._splat(*t) for t in instances)], 1))
         conv, bn, relu = self.fuser
@@ -299,6 +339,8 @@ class ContrastAlignFusion(_InstanceBase):
         gt_rois: add GT boxes to both proposal sets in training (loss only); camera GT RoIs are
             jittered by ``gt_roi_jitter`` (centre std m, log-size std, yaw std rad).
         instance_conv: ``sparse`` | ``dense`` (see ``_InstanceBase``; same result).
+        oracle: ``none`` | ``candidate`` | ``match`` (evaluation only; see the module docstring),
+            with ``oracle_radius`` (m) deciding which GT object a LiDAR proposal lies on.
     """
 
     KNOBS = ("tau", "k", "temperature")
@@ -330,6 +372,9 @@ class ContrastAlignFusion(_InstanceBase):
         splat_radius_cells: int = 4,
         viz_score_threshold: float = 0.1,
         instance_conv: str = "sparse",
+        oracle: str = "none",
+        oracle_radius: float = 2.0,
+        camera_dropout: float = 0.0,
     ):
         super().__init__(
             camera_channels,
@@ -346,7 +391,11 @@ class ContrastAlignFusion(_InstanceBase):
             splat_radius_cells,
             proposal_stride,
             instance_conv,
+            camera_dropout,
         )
+        if oracle not in ORACLE:
+            raise ValueError(f"fusion.oracle must be one of {ORACLE}, got {oracle!r}")
+        self.oracle, self.oracle_radius = oracle, float(oracle_radius)
         if loss_form not in ("infonce", "eq10"):
             raise ValueError(f"fusion.loss_form must be 'infonce' or 'eq10', got {loss_form!r}")
         if temperature <= 0:
@@ -369,7 +418,8 @@ class ContrastAlignFusion(_InstanceBase):
         props_l = self.lidar_instance.proposals(preds_l)
         props_c = self.camera_instance.proposals(preds_c)
         losses: dict[str, Tensor] = {}
-        viz: dict = {}
+        stats: dict[str, float] = {}
+        train_viz: list | None = None
         rois_l, rois_c = props_l, props_c
         if self.training:
             losses.update(self._proposal_losses(preds_l, preds_c, batch))
@@ -381,19 +431,25 @@ class ContrastAlignFusion(_InstanceBase):
         f_c = sample_roi_features(camera_bev, rois_c.boxes, self.grid)  # (B, M', 5 C_c)
         z_l_all, z_c_all = self.embed_lidar(f_l), self.embed_camera(f_c)
         if self.training:
-            losses["loss_align"] = self.loss_weight * self.contrastive_loss(
-                rois_l, rois_c, z_l_all, z_c_all, viz
-            )
+            loss, stats, train_viz = self.contrastive_loss(rois_l, rois_c, z_l_all, z_c_all)
+            losses["loss_align"] = self.loss_weight * loss
 
         # Retrieval + fusion on the predicted proposals (identical in training and inference).
         z_l, z_c = z_l_all[:, : props_l.num], z_c_all[:, : props_c.num]
         v_c = self.value_camera(f_c[:, : props_c.num])  # (B, M, C_inst)
-        gathered, weight, matches = self.retrieval(props_l, props_c, z_l, z_c, v_c)
+        oracle = None
+        if self.oracle != "none" and not self.training:
+            o_boxes, o_ok = oracle_rois(props_l.boxes, props_l.valid, batch, self.oracle_radius)
+            f_o = sample_roi_features(camera_bev, o_boxes, self.grid)
+            oracle = (self.embed_camera(f_o), self.value_camera(f_o), o_ok, o_boxes[..., :2])
+        gathered, weight, matches = self.retrieval(props_l, props_c, z_l, z_c, v_c, oracle)
         gathered = gathered + _graph_anchor(v_c, z_l, z_c)
         values = torch.cat([gathered * weight[..., None], weight[..., None]], -1)
         fused = self._fuse([camera_bev, lidar_bev], [(values, props_l.boxes, (weight > 0).to(weight.dtype))])
-        viz["instances"] = self._viz(props_l, props_c, matches, viz.pop("_train", None))
-        return FusionOutput(bev=fused, losses=losses, viz=viz)
+        viz: dict = {}
+        if self.want_viz:
+            viz["instances"] = self._viz(props_l, props_c, matches, train_viz)
+        return FusionOutput(bev=fused, losses=losses, viz=viz, stats=stats)
 
     def training_rois(self, props_l: Proposals, props_c: Proposals, batch) -> tuple[Proposals, Proposals]:
         """The proposals with each sample's GT boxes appended (jittered by ``gt_roi_jitter`` for
@@ -408,13 +464,16 @@ class ContrastAlignFusion(_InstanceBase):
         )
 
     def retrieval(
-        self, props_l: Proposals, props_c: Proposals, z_l: Tensor, z_c: Tensor, v_c: Tensor
+        self, props_l: Proposals, props_c: Proposals, z_l: Tensor, z_c: Tensor, v_c: Tensor, oracle=None
     ) -> tuple[Tensor, Tensor, list]:
         """Per sample, ``retrieve`` among the valid proposals.
 
-        Args: z_l (B, N, D), z_c (B, M, D) embeddings and v_c (B, M, C_inst) values of the proposals.
+        Args: z_l (B, N, D), z_c (B, M, D) embeddings and v_c (B, M, C_inst) values of the proposals;
+            oracle: None, or (z_o (B, N, D), v_o (B, N, C_inst), ok (B, N), xy (B, N, 2)), each
+            LiDAR proposal's oracle candidate (``oracle_rois``).
         Returns: (gathered (B, N, C_inst) the matched camera values (0 without a match), weight
-            (B, N) their similarities (0 without a match), per-sample (li, ci, match, sim, cand)).
+            (B, N) their similarities (0 without a match), per-sample (li, ci, match, sim, cand,
+            oracle_xy (n, 2) NaN where none, took_oracle (n,) bool)).
         """
         B, N = props_l.scores.shape
         gathered = v_c.new_zeros(B, N, self.instance_channels)
@@ -434,15 +493,37 @@ class ContrastAlignFusion(_InstanceBase):
             ok = match >= 0
             gathered[b, li[ok]] = v_c[b, ci[match[ok]]]
             weight[b, li[ok]] = sim[ok]
-            matches.append((li, ci, match, sim, cand))
+            o_xy = torch.full((len(li), 2), float("nan"), device=z_l.device)
+            took = torch.zeros(len(li), dtype=torch.bool, device=z_l.device)
+            if oracle is not None:
+                z_o, v_o, o_ok, xy = oracle
+                has = o_ok[b, li]
+                o_xy = torch.where(has[:, None], xy[b, li].float(), o_xy)
+                s_o = F.cosine_similarity(z_l[b, li], z_o[b, li], dim=-1)
+                if self.oracle == "match":
+                    took, w = has, torch.ones_like(s_o)
+                else:  # candidate: it competes with the K candidates by similarity
+                    took, w = has & (s_o > self.match_threshold) & (s_o > sim), s_o
+                gathered[b, li[took]] = v_o[b, li[took]]
+                weight[b, li[took]] = w[took]
+                match = torch.where(took, torch.full_like(match, -1), match)
+                sim = torch.where(took, w, sim)
+            matches.append((li, ci, match, sim, cand, o_xy, took))
         return gathered, weight, matches
 
     def contrastive_loss(
-        self, rois_l: Proposals, rois_c: Proposals, z_l_all: Tensor, z_c_all: Tensor, viz: dict
-    ) -> Tensor:
+        self, rois_l: Proposals, rois_c: Proposals, z_l_all: Tensor, z_c_all: Tensor
+    ) -> tuple[Tensor, dict[str, float], list]:
         """Eq. 7-10 over the valid RoIs of every sample: IoU > tau positives, K nearest negatives,
-        InfoNCE. z_l_all (B, N', D), z_c_all (B, M', D): the RoIs' embeddings."""
+        InfoNCE. z_l_all (B, N', D), z_c_all (B, M', D): the RoIs' embeddings.
+
+        Returns: (the loss, its diagnostics, per-sample (anchor xy (P, 2), positive xy (P, 2),
+        negative xy (P, k, 2), NaN padded) for the training visualisation). The diagnostics:
+        ``align/positives`` (pairs in the batch), ``align/gt_positive_share`` (the share of
+        camera positives that are GT RoIs) and ``align/margin`` (mean over pairs of the cosine
+        similarity of the positive minus the largest of its negatives')."""
         zl, zp, zn, nv = [], [], [], []
+        from_gt = []
         train_viz = []
         for b in range(len(z_l_all)):
             li = rois_l.valid[b].nonzero().squeeze(1)
@@ -459,42 +540,77 @@ class ContrastAlignFusion(_InstanceBase):
             zp.append(z_c[pj])
             zn.append(z_c[neg.clamp(min=0)] if len(ci) else z_c.new_zeros(len(pi), self.k, z_c.shape[-1]))
             nv.append(neg >= 0)
-            train_viz.append((bl, bc, pi, pj, neg))
-        viz["_train"] = train_viz
-        return info_nce(
-            torch.cat(zl), torch.cat(zp), torch.cat(zn), torch.cat(nv), self.temperature, self.loss_form
-        )
+            from_gt.append(rois_c.from_gt[b, ci[pj]])
+            if self.want_viz:
+                neg_xy = torch.full((*neg.shape, 2), float("nan"), device=bc.device)
+                if len(ci):
+                    neg_xy = torch.where((neg >= 0)[..., None], bc[neg.clamp(min=0), :2].float(), neg_xy)
+                train_viz.append((bl[pi, :2].float(), bc[pj, :2].float(), neg_xy))
+        z_l, z_pos, z_neg, neg_valid = torch.cat(zl), torch.cat(zp), torch.cat(zn), torch.cat(nv)
+        loss = info_nce(z_l, z_pos, z_neg, neg_valid, self.temperature, self.loss_form)
+        with torch.no_grad():
+            P = len(z_l)
+            stats = {"align/positives": float(P)}
+            if P:
+                stats["align/gt_positive_share"] = float(torch.cat(from_gt).float().mean())
+                a = F.normalize(z_l.float(), dim=-1)
+                s_pos = (a * F.normalize(z_pos.float(), dim=-1)).sum(-1)
+                s_neg = torch.einsum("pd,pkd->pk", a, F.normalize(z_neg.float(), dim=-1))
+                s_neg = s_neg.masked_fill(~neg_valid, float("-inf")).max(1).values
+                has = torch.isfinite(s_neg)
+                if has.any():
+                    stats["align/margin"] = float((s_pos[has] - s_neg[has]).mean())
+        return loss, stats, train_viz
 
     @torch.no_grad()
     def _viz(self, props_l: Proposals, props_c: Proposals, matches, train_viz) -> list[dict]:
-        """Per sample, NumPy: proposals above ``viz_score_threshold``, matches, candidates and
-        (training) positives/negatives, in the layout ``viz/rerun.py:log_instances`` reads."""
+        """Per sample, NumPy, in the layout ``viz/rerun.py:log_instances`` and
+        ``evaluation/matches.py`` read: the LiDAR proposals scoring at least
+        ``viz_score_threshold``; the camera proposals that score that much *or* that one of those
+        LiDAR proposals matched or considered (so no match is lost to a low camera score); each
+        LiDAR proposal's ``match`` (into the camera boxes, -1 for none or the oracle),
+        ``candidates`` (N, k) into them, ``candidate_xy`` (N, k [+1 with the oracle], 2) and
+        ``match_slot`` (N,); in training the positive pairs and their negatives as positions."""
         out = []
-        for b, (li, ci, match, sim, cand) in enumerate(matches):
+        for b, (li, ci, match, sim, cand, o_xy, took) in enumerate(matches):
             keep_l = props_l.scores[b, li] >= self.viz_score_threshold
             keep_c = props_c.scores[b, ci] >= self.viz_score_threshold
-            # Re-index camera proposals to the kept subset (-1 for dropped ones).
+            used = torch.cat([match[keep_l], cand[keep_l].reshape(-1)])
+            keep_c[used[used >= 0]] = True
+            # Re-index camera proposals to the kept subset (-1 stays -1).
             remap = torch.full((len(ci),), -1, dtype=torch.long, device=ci.device)
             remap[keep_c] = torch.arange(int(keep_c.sum()), device=ci.device)
 
             def rm(idx, remap=remap):
                 return torch.where(idx >= 0, remap[idx.clamp(min=0)], idx)
 
+            cand_k, m_k = cand[keep_l], match[keep_l]  # (n, k), (n,) into ci
+            cand_xy = torch.full((*cand_k.shape, 2), float("nan"), device=ci.device)
+            if len(ci):
+                c_xy = props_c.boxes[b, ci, :2].float()
+                cand_xy = torch.where((cand_k >= 0)[..., None], c_xy[cand_k.clamp(min=0)], cand_xy)
+            # The match is always one of the candidates (retrieve picks among them).
+            hit = (m_k[:, None] == cand_k) & (m_k[:, None] >= 0)
+            slot = torch.where(hit.any(1), hit.float().argmax(1), torch.full_like(m_k, -1))
+            if self.oracle != "none":
+                cand_xy = torch.cat([cand_xy, o_xy[keep_l][:, None]], 1)
+                slot = torch.where(took[keep_l], torch.full_like(slot, cand_xy.shape[1] - 1), slot)
             entry = {
                 "lidar_boxes": props_l.boxes[b, li[keep_l]].cpu().numpy(),
                 "camera_boxes": props_c.boxes[b, ci[keep_c]].cpu().numpy(),
                 "lidar_scores": props_l.scores[b, li[keep_l]].cpu().numpy(),
                 "camera_scores": props_c.scores[b, ci[keep_c]].cpu().numpy(),
-                "match": rm(match[keep_l]).cpu().numpy(),
+                "match": rm(m_k).cpu().numpy(),
                 "similarity": sim[keep_l].float().cpu().numpy(),
-                "candidates": rm(cand[keep_l]).cpu().numpy(),
+                "candidates": rm(cand_k).cpu().numpy(),
+                "candidate_xy": cand_xy.cpu().numpy(),
+                "match_slot": slot.cpu().numpy(),
             }
-            if train_viz is not None:
-                bl, bc, pi, pj, neg = train_viz[b]
-                entry["train_lidar_boxes"] = bl.cpu().numpy()
-                entry["train_camera_boxes"] = bc.cpu().numpy()
-                entry["positives"] = torch.stack([pi, pj], 1).cpu().numpy()
-                entry["negatives"] = neg.cpu().numpy()
+            if train_viz:
+                anchor, positive, negative = train_viz[b]
+                entry["train_lidar_xy"] = anchor.cpu().numpy()
+                entry["train_positive_xy"] = positive.cpu().numpy()
+                entry["train_negative_xy"] = negative.cpu().numpy()
             out.append(entry)
         return out
 
@@ -520,6 +636,7 @@ class InstancesOnlyFusion(_InstanceBase):
         splat_sigma_scale: float = 0.5,
         splat_radius_cells: int = 4,
         instance_conv: str = "sparse",
+        camera_dropout: float = 0.0,
     ):
         super().__init__(
             camera_channels,
@@ -536,6 +653,7 @@ class InstancesOnlyFusion(_InstanceBase):
             splat_radius_cells,
             proposal_stride,
             instance_conv,
+            camera_dropout,
         )
         self.value_lidar = nn.Linear(5 * lidar_channels, instance_channels)
         self.value_camera = nn.Linear(5 * camera_channels, instance_channels)

@@ -26,7 +26,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from contrastalign.models.fusion.concat import ConvFuser, Fusion
+from contrastalign.models.fusion.concat import ConvFuser, Fusion, check_dropout, drop_camera
 from contrastalign.models.types import FusionOutput
 
 __all__ = ["GraphBEVFusion", "GlobalAlign", "warp_bev", "identity_grid"]
@@ -151,6 +151,8 @@ class GraphBEVFusion(Fusion):
         out_channels: ConvFuser output (BEVFusion: 256).
         global_align: False drops GlobalAlign (the ablation): ConvFuser on the camera BEV as is.
         offset_channels, max_shift_cells, align_loss_weight: ``GlobalAlign``'s.
+        camera_dropout: training-time dropout of the (warped) camera BEV into the fuser
+            (``concat.drop_camera``; 0 = GraphBEV).
     """
 
     def __init__(
@@ -162,6 +164,7 @@ class GraphBEVFusion(Fusion):
         offset_channels: int = 64,
         max_shift_cells: float = 3.0,
         align_loss_weight: float = 1.0,
+        camera_dropout: float = 0.0,
     ) -> None:
         super().__init__()
         if int(camera_channels) < 1 or int(lidar_channels) < 1:
@@ -170,6 +173,7 @@ class GraphBEVFusion(Fusion):
                 f"lidar_channels={lidar_channels}"
             )
         self.out_channels = int(out_channels)
+        self.camera_dropout = check_dropout(camera_dropout)
         self.align = (
             GlobalAlign(camera_channels, lidar_channels, offset_channels, max_shift_cells, align_loss_weight)
             if global_align
@@ -190,4 +194,5 @@ class GraphBEVFusion(Fusion):
             camera_bev, offset, losses = self.align(camera_bev, lidar_bev)
             if not self.training:
                 viz["global_offset"] = offset.detach()
+        camera_bev = drop_camera(camera_bev, self.camera_dropout, self.training)
         return FusionOutput(bev=self.fuser(torch.cat([camera_bev, lidar_bev], 1)), losses=losses, viz=viz)
