@@ -106,8 +106,11 @@ def scatter_pillars(features: Tensor, coords: Tensor, batch_size: int, grid_shap
     ny, nx = grid_shape
     C = features.shape[1]
     flat = coords[:, 0] * (ny * nx) + coords[:, 1] * nx + coords[:, 2]
-    canvas = features.new_zeros(batch_size * ny * nx, C).index_copy(0, flat, features)
-    return canvas.view(batch_size, ny, nx, C).permute(0, 3, 1, 2).contiguous()
+    # Channel-major: each channel's row is scattered on its own, and the final (C, B) -> (B, C)
+    # swap moves whole (ny, nx) planes. Scattering pillar-major into (B ny nx, C) instead needs a
+    # transposing copy of the whole canvas, forward and backward (docs/performance.md).
+    canvas = features.new_zeros(C, batch_size * ny * nx).index_copy(1, flat, features.t())
+    return canvas.view(C, batch_size, ny, nx).transpose(0, 1).contiguous()
 
 
 class PillarEncoder(nn.Module):
