@@ -11,10 +11,10 @@ from contrastalign.config.compose import ConfigError, compose_config
 
 
 def test_each_enum_is_what_its_code_accepts():
-    from contrastalign.data.misalign import KINDS, SPATIAL_PRESETS
+    from contrastalign.data.misalign import KINDS, SPATIAL_PRESETS, TRAIN_MISALIGN_MODES
     from contrastalign.engine.checkpoint import INIT_FUSER
     from contrastalign.engine.run import autocast_dtype
-    from contrastalign.models.fusion.contrastalign import INSTANCE_CONV
+    from contrastalign.models.fusion.contrastalign import INSTANCE_CONV, ORACLE
     from contrastalign.models.heads.targets import RADIUS_RULES
     from contrastalign.models.image_backbones import BACKBONES
     from contrastalign.models.view_transforms.graph_depth import KNN_BACKENDS
@@ -29,6 +29,8 @@ def test_each_enum_is_what_its_code_accepts():
         C.RadiusRule: RADIUS_RULES,
         C.NoiseKind: KINDS,
         C.SpatialPreset: SPATIAL_PRESETS,
+        C.Oracle: ORACLE,
+        C.MisalignMode: TRAIN_MISALIGN_MODES,
     }
     for enum, names in expected.items():
         assert sorted(m.value for m in enum) == sorted(names), enum.__name__
@@ -65,6 +67,9 @@ def test_a_wrong_choice_fails_at_composition_listing_the_allowed_values(override
         (["fusion=contrastalign", "fusion.loss_form=eq9"], "fusion.loss_form"),
         (["fusion=contrastalign", "fusion.instance_conv=sparse2"], "fusion.instance_conv"),
         (["fusion=graphbev", "view_transform.knn_backend=faiss"], "view_transform.knn_backend"),
+        (["fusion=contrastalign", "fusion.oracle=cheat"], "fusion.oracle"),
+        (["fusion=contrastalign_local", "fusion.oracle=cheat"], "fusion.oracle"),
+        (["data.augment.misalign_mode=gauss"], "data.augment.misalign_mode"),
     ],
 )
 def test_fusion_choices_fail_too(overrides, key):

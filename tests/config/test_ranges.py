@@ -65,6 +65,7 @@ def test_every_range_names_a_real_field():
         ["preset=bench"],
         ["preset=nuscenes", "data=nuscenes", "data.root=/x"],
         ["fusion=contrastalign"],
+        ["fusion=contrastalign_local", "preset=bench"],
         ["fusion=graphbev"],
         ["fusion=instances_only", "head=centerpoint"],
         ["backbone=swin_t"],

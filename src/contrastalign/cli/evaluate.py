@@ -255,8 +255,9 @@ def evaluate_checkpoint(
     from contrastalign.api import Detector, detector_config
     from contrastalign.data.misalign import noise_from_config, parse_noise
     from contrastalign.engine import distributed as du
+    from contrastalign.evaluation.bootstrap import save_tables
     from contrastalign.evaluation.nuscenes_results import write_results
-    from contrastalign.evaluation.robustness import run_robustness, write_metrics
+    from contrastalign.evaluation.robustness import per_sample_path, run_robustness, write_metrics
     from contrastalign.evaluation.table import format_metrics_table
 
     state, cfg = detector_config(checkpoint, overrides)
@@ -295,6 +296,7 @@ def evaluate_checkpoint(
             echo(f"results ({setting.name}, {len(results)} samples): {path}")
 
         # Redrawn bars only clutter a log file: show them on a terminal only.
+        tables: dict = {}
         metrics = run_robustness(
             det,
             cfg,
@@ -304,6 +306,7 @@ def evaluate_checkpoint(
             progress=sys.stderr.isatty(),
             on_results=on_results if results_json else None,
             score=not only_predict,
+            tables=tables,
         )
         if info.is_main and not only_predict:
             metrics["run"] = {
@@ -316,8 +319,10 @@ def evaluate_checkpoint(
             if results_json:
                 metrics["run"]["results_json"] = {k: str(v) for k, v in paths.items()}
             write_metrics(metrics, record_dir / "metrics.json")
+            save_tables(tables, per_sample_path(record_dir / "metrics.json"))
             if out:
                 write_metrics(metrics, out)
+                save_tables(tables, per_sample_path(out))
             echo(format_metrics_table(metrics))
             echo(f"\nmetrics: {Path(out) if out else record_dir / 'metrics.json'}")
         if info.is_main:

@@ -26,6 +26,8 @@ __all__ = [
     "SpatialPreset",
     "RotationMode",
     "Modality",
+    "Oracle",
+    "MisalignMode",
 ]
 
 
@@ -126,3 +128,19 @@ class Modality(Choice):
 
     camera = "camera"
     lidar = "lidar"
+
+
+class Oracle(Choice):
+    """``fusion.oracle`` of the instance fusions, evaluation only (fusion/contrastalign.py ``ORACLE``)."""
+
+    none = "none"
+    candidate = "candidate"
+    match = "match"
+
+
+class MisalignMode(Choice):
+    """``data.augment.misalign_mode``: training-time misalignment as a rigid error of a uniform
+    magnitude, or as graphbev_code's noise scaled per sample."""
+
+    rigid = "rigid"
+    graphbev_code = "graphbev_code"

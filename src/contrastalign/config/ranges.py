@@ -34,6 +34,7 @@ from contrastalign.config.fusion import (
     CameraOnlyFusionConfig,
     ConcatFusionConfig,
     ContrastAlignFusionConfig,
+    ContrastAlignLocalFusionConfig,
     InstancesOnlyFusionConfig,
     LidarOnlyFusionConfig,
 )
@@ -96,6 +97,9 @@ SEED = at_least(0, "a seed (NumPy needs a non-negative one)")
 WEIGHT = at_least(0, "a loss weight")
 LENGTH = positive("a length (m)")
 SIZE = at_least(1, "an image size in pixels")
+CAMERA_DROPOUT = Range(
+    0, 1, hi_open=True, why="the training-time dropout probability of the dense camera BEV"
+)
 
 RANGES: dict[type, dict[str, Range]] = {
     Config: {
@@ -128,7 +132,10 @@ RANGES: dict[type, dict[str, Range]] = {
         "eval_samples": COUNT,
         "log_every": at_least(1, "steps between logged scalars"),
     },
-    LoggerConfig: {"rerun_frames": at_least(0, "evaluation frames in the recording")},
+    LoggerConfig: {
+        "rerun_frames": at_least(0, "evaluation frames in the recording"),
+        "viz_every": at_least(0, "steps between training-batch visualisations; 0 disables them"),
+    },
     AugmentConfig: {
         "resize_lim": positive("image resize factors"),
         "test_resize": positive("the test-time image resize factor"),
@@ -140,6 +147,7 @@ RANGES: dict[type, dict[str, Range]] = {
         "misalign_trans_m": at_least(0, "a translation magnitude (m)"),
         "lag_prob": unit(),
         "lag_max_s": at_least(0, "a lag (s)"),
+        "misalign_scale_max": at_least(0, "a factor on graphbev_code's noise stds"),
     },
     BackboneConfig: {"out_channels": CHANNELS, "stride": at_least(1, "a feature stride")},
     TinyBackboneConfig: {"widths": CHANNELS, "blocks": at_least(1, "blocks per stage")},
@@ -231,7 +239,7 @@ RANGES: dict[type, dict[str, Range]] = {
         "speed": at_least(0, "a speed (m/s)"),
         "dark_fraction": unit("a share of instances"),
     },
-    ConcatFusionConfig: {"out_channels": CHANNELS},
+    ConcatFusionConfig: {"out_channels": CHANNELS, "camera_dropout": CAMERA_DROPOUT},
     LidarOnlyFusionConfig: {"out_channels": CHANNELS},
     CameraOnlyFusionConfig: {"out_channels": CHANNELS},
     InstancesOnlyFusionConfig: {
@@ -244,6 +252,7 @@ RANGES: dict[type, dict[str, Range]] = {
         "instance_loss_weight": WEIGHT,
         "splat_sigma_scale": positive("a Gaussian width factor"),
         "splat_radius_cells": at_least(0, "a radius (cells)"),
+        "camera_dropout": CAMERA_DROPOUT,
     },
     ContrastAlignFusionConfig: {
         "out_channels": CHANNELS,
@@ -264,8 +273,33 @@ RANGES: dict[type, dict[str, Range]] = {
         "splat_sigma_scale": positive("a Gaussian width factor"),
         "splat_radius_cells": at_least(0, "a radius (cells)"),
         "viz_score_threshold": unit("a score"),
+        "oracle_radius": LENGTH,
+        "camera_dropout": CAMERA_DROPOUT,
+    },
+    ContrastAlignLocalFusionConfig: {
+        "out_channels": CHANNELS,
+        "temperature": positive("the InfoNCE and attention temperature"),
+        "loss_weight": WEIGHT,
+        "search_radius": at_least(0, "the candidates' search radius R (m)"),
+        "offset_step": LENGTH,
+        "score_threshold": unit("a score"),
+        "label_sigma": LENGTH,
+        "assign_radius": LENGTH,
+        "num_proposals": COUNT,
+        "peak_kernel": at_least(1, "a max-pool kernel (cells)"),
+        "proposal_channels": CHANNELS,
+        "proposal_stride": at_least(1, "a stride"),
+        "embed_dim": CHANNELS,
+        "embed_hidden": CHANNELS,
+        "instance_channels": CHANNELS,
+        "instance_loss_weight": WEIGHT,
+        "splat_sigma_scale": positive("a Gaussian width factor"),
+        "splat_radius_cells": at_least(0, "a radius (cells)"),
+        "viz_score_threshold": unit("a score"),
+        "camera_dropout": CAMERA_DROPOUT,
     },
     GraphBEVFusionConfig: {
+        "camera_dropout": CAMERA_DROPOUT,
         "out_channels": CHANNELS,
         "offset_channels": CHANNELS,
         "max_shift_cells": at_least(0, "a shift (cells)"),
