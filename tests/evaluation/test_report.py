@@ -216,3 +216,17 @@ def test_report_gives_paired_bootstrap_intervals(tmp_path):
     point, lo, hi = (float(x) for x in re.findall(r"[+-]\d+\.\d", row.split("|")[3]))
     assert point == pytest.approx(loss, abs=0.06) and lo <= point <= hi and lo > 0
     assert "(a) concat − lidar_only, clean" in md and "**holds**" in md
+
+
+def test_evaluation_records_beside_a_run_are_not_jobs(tmp_path):
+    """contrastalign-eval writes <run>/eval/<date>_<time>/metrics.json (with checkpoint.json);
+    the report counts the training runs only."""
+    root = tmp_path / "multirun"
+    _job(root, 0, ["fusion=concat"], _metrics(0.50, 0.40, 0.30))
+    record = root / "0" / "eval" / "2026-12-21_10-00-00"
+    record.mkdir(parents=True)
+    (record / "metrics.json").write_text(json.dumps(_metrics(0.1, 0.1, 0.1)))
+    (record / "checkpoint.json").write_text("{}")
+    (root / "0" / "eval" / "metrics.json").write_text(json.dumps(_metrics(0.2, 0.2, 0.2)))  # the old layout
+    runs = find_runs([root])
+    assert len(runs) == 1 and runs[0].metrics_file == root / "0" / "metrics.json"

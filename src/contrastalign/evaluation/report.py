@@ -140,7 +140,9 @@ def find_runs(dirs: Iterable[str | Path]) -> list[Run]:
         if not d.exists():
             raise FileNotFoundError(f"report: {d} does not exist")
         for m in sorted(d.rglob("metrics.json"), key=_natural_key):
-            if m.parent.name == "eval":  # contrastalign-eval outputs sit beside their run
+            # contrastalign-eval outputs sit beside their run: eval/metrics.json (before each
+            # evaluation had its own directory) or eval/<date>_<time>/ with its checkpoint.json.
+            if m.parent.name == "eval" or (m.parent / "checkpoint.json").exists():
                 continue
             ov = m.parent / ".hydra" / "overrides.yaml"
             try:
