@@ -134,8 +134,8 @@ def predict_split(
     max_samples)`` of ``dataset`` (to its end when ``max_samples`` is None).
 
     Returns token -> {"gt": SampleGroundTruth, "pred": SamplePredictions, "night": bool,
-    "index": int, "lidar2global": (4, 4)}, in dataset order; GT and predictions are in the
-    global frame (``lidar2global`` maps the sample's LiDAR frame there).
+    "index": int (the dataset index)}, in this rank's order; GT and predictions are in the
+    global frame. ``gather_results`` merges the ranks' shards in dataset order.
     ``on_frame(frame_index, EvalFrame)`` is called for the first ``frames`` samples (rank 0).
     """
     first = int(first_sample)
@@ -182,7 +182,6 @@ def predict_split(
                 ).transformed(_lidar2global(meta)),
                 "night": bool(meta["night"]),
                 "index": first + order[seen],
-                "lidar2global": _lidar2global(meta),
             }
             if on_frame is not None and rk == 0 and seen < frames:
                 on_frame(seen, eval_frame(batch, i, d, aux, desc))
