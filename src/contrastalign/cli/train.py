@@ -91,6 +91,7 @@ def train(
         load_checkpoint,
     )
     from contrastalign.engine.hooks import CheckpointHook, EvalHook, LoggingHook, ProgressHook, TrainVizHook
+    from contrastalign.engine.levers import apply_channels_last, apply_compile, resolve_autocast
     from contrastalign.engine.optim import build_optimizer, build_scheduler
     from contrastalign.engine.run import (
         autocast_dtype,
@@ -211,6 +212,11 @@ def train(
                     f"branch ({', '.join(CAMERA_BRANCH)}) loaded",
                     flush=True,
                 )
+        autocast = resolve_autocast(str(cfg.trainer.autocast), info.device)
+        if cfg.trainer.channels_last:
+            apply_channels_last(model)
+        if cfg.trainer.compile:
+            apply_compile(model)
         optimizer = build_optimizer(model, float(cfg.trainer.lr), float(cfg.trainer.weight_decay))
         scheduler = build_scheduler(
             optimizer,
@@ -261,7 +267,7 @@ def train(
             loader_kwargs(int(cfg.trainer.batch_size), int(cfg.trainer.num_workers), info.device),
             max_steps=int(cfg.trainer.max_steps),
             grad_clip=float(cfg.trainer.grad_clip),
-            autocast_dtype=autocast_dtype(str(cfg.trainer.autocast)),
+            autocast_dtype=autocast_dtype(autocast),
             dist=info,
             hooks=hooks,
             config_yaml=config_yaml,
@@ -309,6 +315,11 @@ def train(
                 "world_size": info.world_size,
                 "device": str(info.device),
                 "overhead_fraction": trainer.timer.overhead_fraction(),
+                "autocast": autocast,
+                "channels_last": bool(cfg.trainer.channels_last),
+                "compile": bool(cfg.trainer.compile),
+                "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+                "threads": torch.get_num_threads(),
             }
             write_metrics(metrics, out / "metrics.json")
             save_tables(tables, per_sample_path(out / "metrics.json"))

@@ -19,7 +19,13 @@ class TrainerConfig:
     div_factor: float = 10.0
     final_div_factor: float = 1e3
     grad_clip: float = 35.0  # BEVFusion
-    autocast: str = "none"  # none | bf16 | fp16
+    autocast: str = (
+        "none"  # none | bf16 | fp16 | auto (bf16 where the hardware has it natively, engine/levers.py)
+    )
+    # Speed levers (engine/levers.py, docs/performance.md): NHWC convolution stacks, and
+    # torch.compile (inductor) of the static-shape stacks.
+    channels_last: bool = False
+    compile: bool = False
     deterministic: bool = False
     threads: int = 0  # torch threads per process; 0 = leave torch's default
     checkpoint_every: int = 200

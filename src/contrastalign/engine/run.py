@@ -175,9 +175,11 @@ def resume_config_diff(saved_yaml: str, cfg: DictConfig) -> list[str]:
 
 
 def autocast_dtype(name: str) -> torch.dtype | None:
+    """The autocast dtype of a resolved ``trainer.autocast`` (``engine/levers.py:resolve_autocast``
+    turns ``auto`` into ``bf16`` or ``none`` first)."""
     table = {"none": None, "bf16": torch.bfloat16, "fp16": torch.float16}
     if name not in table:
-        raise ValueError(f"trainer.autocast must be one of {sorted(table)}, got {name!r}")
+        raise ValueError(f"trainer.autocast must be one of {sorted([*table, 'auto'])}, got {name!r}")
     return table[name]
 
 

@@ -194,20 +194,21 @@ class SyntheticSource:
             out = self.cache.get_or_create(self.cache.path(self.split, i, f"lag-{modality}-{lag_us}"), make)
         if modality == "camera":
             # Computed, not cached: cache files written before counterparts existed stay valid.
-            out = out.replace(counterparts=self.lagged_centres(i, lag_s))
+            out = out.replace(counterparts=self.lagged_centres(i, lag_s, base.instance_ids))
         return out
 
-    def lagged_centres(self, index: int, lag_s: float) -> np.ndarray:
+    def lagged_centres(self, index: int, lag_s: float, instance_ids: np.ndarray | None = None) -> np.ndarray:
         """(M, 3) where the GT objects of sample ``index`` stood ``lag_s`` seconds earlier, in
         the LiDAR frame *at that time*: what images captured then show, lifted as if they were
-        the keyframe's (the camera counterparts of a lagged camera)."""
+        the keyframe's (the camera counterparts of a lagged camera). ``instance_ids``: the
+        sample's, if at hand (else it is loaded)."""
         i = self._check(index)
         scene = self.scene_of(i)
         _, frame = self.locate(i)
         t = scene.keyframe_time(frame) - self._lag_us(lag_s) * 1e-6
         lidar2global = scene.ego2global(t) @ self.world.rig.lidar2ego
         row = {int(v): j for j, v in enumerate(scene.instance_ids)}
-        ids = self[i].instance_ids
+        ids = self[i].instance_ids if instance_ids is None else instance_ids
         world = scene.boxes_world(t)[[row[int(v)] for v in ids]]
         g2l = np.linalg.inv(lidar2global)
         return world[:, :3] @ g2l[:3, :3].T + g2l[:3, 3]
