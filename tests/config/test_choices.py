@@ -34,8 +34,12 @@ def test_each_enum_is_what_its_code_accepts():
     }
     for enum, names in expected.items():
         assert sorted(m.value for m in enum) == sorted(names), enum.__name__
-    for m in C.Autocast:
-        autocast_dtype(m)  # every member is a dtype the trainer knows
+    import torch
+
+    from contrastalign.engine.levers import resolve_autocast
+
+    for m in C.Autocast:  # every member resolves to a dtype the trainer knows
+        autocast_dtype(resolve_autocast(m, torch.device("cpu")))
     for enum in (C.LossForm, C.RotationMode, C.Modality, *expected):
         assert all(m.name == m.value for m in enum), f"{enum.__name__}: names must equal values"
 
@@ -43,7 +47,7 @@ def test_each_enum_is_what_its_code_accepts():
 @pytest.mark.parametrize(
     "override, allowed",
     [
-        ("trainer.autocast=fp8", "[none, bf16, fp16]"),
+        ("trainer.autocast=fp8", "[none, bf16, fp16, auto]"),
         ("trainer.init_fuser=camera", "[fresh, lidar]"),
         ("view_transform.bev_pool=cuda", "[fast, fused, naive, sort_interval]"),
         ("backbone.arch=vit", "[tiny, resnet18, resnet50, swin_t]"),

@@ -2,7 +2,7 @@
 
 A wrong value then fails at composition, naming the key and listing the allowed values, as a
 wrong key does (``trainer.autocast=fp8``: "Invalid value 'fp8', expected one of [none, bf16,
-fp16]"). Each is a ``StrEnum`` whose members' names are their values, so code that compares a
+fp16, auto]"). Each is a ``StrEnum`` whose members' names are their values, so code that compares a
 value with a string, looks it up in a dict or formats it keeps working, and a stored config
 holds the plain strings. ``tests/config/test_choices.py`` checks every enum against the tuple of
 names that the code which reads it accepts.
@@ -39,11 +39,13 @@ class Choice(StrEnum):
 
 
 class Autocast(Choice):
-    """``trainer.autocast``: fp32, or autocast to bf16 / fp16 (fp16 with a GradScaler)."""
+    """``trainer.autocast``: fp32, autocast to bf16 / fp16 (fp16 with a GradScaler), or ``auto``
+    (bf16 where the hardware has it natively, else fp32; engine/levers.py)."""
 
     none = "none"
     bf16 = "bf16"
     fp16 = "fp16"
+    auto = "auto"
 
 
 class InitFuser(Choice):
