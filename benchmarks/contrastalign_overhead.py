@@ -77,7 +77,7 @@ from contrastalign.models.fusion.instances import (  # noqa: E402
 OUT = RESULTS / "contrastalign_overhead.json"
 PRESETS = ("demo", "nuscenes")
 HEAD = "transfusion"
-VARIANTS = ("concat", "contrastalign", "contrastalign[dense]", "instances_only")
+VARIANTS = ("concat", "contrastalign", "contrastalign[dense]", "instances_only", "contrastalign_local")
 SCALING_N = (50, 100, 200, 500)
 
 
@@ -95,7 +95,7 @@ def build(preset: str, device: torch.device):
         camera_channels=model.view_transform.out_channels, lidar_channels=model.lidar_encoder.out_channels
     )
     fusions = {"contrastalign": model.fusion}
-    for name in ("concat", "instances_only"):
+    for name in ("concat", "instances_only", "contrastalign_local"):
         torch.manual_seed(0)
         fusions[name] = instantiate(preset_config(preset, name).fusion, **chans).to(device)
     return cfg, model, fusions, batch
@@ -118,6 +118,7 @@ def end_to_end(model, fusions, batch, timer: Timer, train: bool) -> dict:
         "contrastalign": (fusions["contrastalign"], "sparse"),
         "contrastalign[dense]": (fusions["contrastalign"], "dense"),
         "instances_only": (fusions["instances_only"], "sparse"),
+        "contrastalign_local": (fusions["contrastalign_local"], "sparse"),
     }
 
     def run(mark):

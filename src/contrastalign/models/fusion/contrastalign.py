@@ -60,6 +60,7 @@ from contrastalign.models.fusion.instances import (
     Proposals,
     RoIEmbedding,
     conv_splat_instances,
+    object_counterparts,
     pad_proposals,
     sample_roi_features,
     splat_instances,
@@ -202,23 +203,14 @@ ORACLE = ("none", "candidate", "match")
 
 def oracle_rois(lidar_boxes: Tensor, valid: Tensor, batch, radius: float) -> tuple[Tensor, Tensor]:
     """Each LiDAR proposal's oracle RoI: its box moved to the camera counterpart of the GT object
-    it lies on (the nearest GT centre within ``radius`` metres).
+    it lies on (``instances.object_counterparts``).
 
-    Args: lidar_boxes (B, N, >=7), valid (B, N); ``batch.gt_boxes`` and ``batch.counterparts(b)``.
-    Returns: (boxes (B, N, 9) at the counterparts, ok (B, N) bool: on an object whose
-        counterpart is known).
+    Args: lidar_boxes (B, N, >=7), valid (B, N). Returns: (boxes (B, N, 9) at the counterparts,
+        ok (B, N) bool: on an object whose counterpart is known).
     """
+    xy, ok = object_counterparts(lidar_boxes, valid, batch, radius)
     boxes = lidar_boxes.clone()
-    ok = torch.zeros_like(valid)
-    for b in range(len(boxes)):
-        gt = batch.gt_boxes[b].to(boxes.device, boxes.dtype)
-        if len(gt) == 0:
-            continue
-        cp = batch.counterparts(b).to(boxes.device, boxes.dtype)
-        d = torch.cdist(boxes[b, :, :2].float(), gt[:, :2].float())  # (N, G)
-        dist, g = d.min(1)
-        ok[b] = valid[b] & (dist <= radius) & torch.isfinite(cp[g]).all(1)
-        boxes[b, :, :2] = torch.where(ok[b, :, None], cp[g, :2], boxes[b, :, :2])
+    boxes[..., :2] = torch.where(ok[..., None], xy, boxes[..., :2])
     return boxes, ok
 
 

@@ -43,7 +43,13 @@ from torch import Tensor, nn
 
 from contrastalign.models.fusion.concat import ConvFuser
 from contrastalign.models.fusion.contrastalign import ORACLE, _graph_anchor, _InstanceBase
-from contrastalign.models.fusion.instances import Proposals, RoIEmbedding, pad_proposals, sample_roi_features
+from contrastalign.models.fusion.instances import (
+    Proposals,
+    RoIEmbedding,
+    object_counterparts,
+    pad_proposals,
+    sample_roi_features,
+)
 from contrastalign.models.types import FusionOutput
 
 __all__ = ["offset_grid", "identity_targets", "ContrastAlignLocalFusion"]
@@ -239,18 +245,7 @@ class ContrastAlignLocalFusion(_InstanceBase):
     def object_of(self, boxes: Tensor, valid: Tensor, batch) -> tuple[Tensor, Tensor]:
         """Each anchor's object: (counterpart xy (B, N, 2), has (B, N) bool), on the nearest GT
         centre within ``assign_radius`` whose counterpart is known."""
-        B, N = valid.shape
-        xy = boxes.new_full((B, N, 2), float("nan"))
-        has = torch.zeros_like(valid)
-        for b in range(B):
-            gt = batch.gt_boxes[b].to(boxes.device, boxes.dtype)
-            if len(gt) == 0 or N == 0:
-                continue
-            cp = batch.counterparts(b).to(boxes.device, boxes.dtype)
-            dist, g = torch.cdist(boxes[b, :, :2].float(), gt[:, :2].float()).min(1)
-            has[b] = valid[b] & (dist <= self.assign_radius) & torch.isfinite(cp[g, :2]).all(1)
-            xy[b] = cp[g, :2]
-        return xy, has
+        return object_counterparts(boxes, valid, batch, self.assign_radius)
 
     # ------------------------------------------------------------------ forward
     def forward(self, camera_bev, lidar_bev, batch, targets=None) -> FusionOutput:

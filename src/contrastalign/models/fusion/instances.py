@@ -46,6 +46,7 @@ __all__ = [
     "conv_splat_instances",
     "avg_pool_bev",
     "pad_proposals",
+    "object_counterparts",
 ]
 
 
@@ -181,6 +182,28 @@ def pad_proposals(props: Proposals, gt_boxes: list[Tensor], gt_labels: list[Tens
             valid[b, n : n + k] = True
             from_gt[b, n : n + k] = True
     return Proposals(boxes, scores, labels, valid, from_gt)
+
+
+def object_counterparts(boxes: Tensor, valid: Tensor, batch, radius: float) -> tuple[Tensor, Tensor]:
+    """For each box, the camera counterpart of the GT object it lies on: the GT box whose BEV
+    centre is nearest, if within ``radius`` metres (``Batch.counterparts``: where the camera
+    branch put that object).
+
+    Args: boxes (B, N, >=2), valid (B, N) bool; ``batch.gt_boxes`` and ``batch.counterparts(b)``.
+    Returns: (xy (B, N, 2), NaN where none; ok (B, N) bool: valid, on an object, counterpart known).
+    """
+    B, N = valid.shape
+    xy = boxes.new_full((B, N, 2), float("nan"))
+    ok = torch.zeros_like(valid)
+    for b in range(B):
+        gt = batch.gt_boxes[b].to(boxes.device, boxes.dtype)
+        if len(gt) == 0 or N == 0:
+            continue
+        cp = batch.counterparts(b).to(boxes.device, boxes.dtype)
+        dist, g = torch.cdist(boxes[b, :, :2].float(), gt[:, :2].float()).min(1)
+        ok[b] = valid[b] & (dist <= radius) & torch.isfinite(cp[g, :2]).all(1)
+        xy[b] = torch.where(ok[b, :, None], cp[g, :2], xy[b])
+    return xy, ok
 
 
 def roi_sample_points(boxes: Tensor) -> Tensor:
