@@ -322,9 +322,17 @@ def _demo_batch(fusion, n=2, **over):
     return build_detector(cfg), collate([ds[i] for i in range(n)])
 
 
-@pytest.mark.parametrize("fusion", ["contrastalign", "instances_only", "contrastalign_local"])
-def test_detector_every_parameter_gets_a_gradient(fusion):
-    model, batch = _demo_batch(fusion)
+@pytest.mark.parametrize(
+    "fusion,over",
+    [
+        ("contrastalign", {}),
+        ("instances_only", {}),
+        ("contrastalign_local", {}),
+        ("contrastalign_local", {"fusion.heatmap_features": "true", "fusion.camera_dropout": 0.5}),
+    ],
+)
+def test_detector_every_parameter_gets_a_gradient(fusion, over):
+    model, batch = _demo_batch(fusion, **over)
     model.train()
     losses = model(batch)
     assert all(torch.isfinite(v) for v in losses.values()), losses

@@ -91,6 +91,7 @@ class ContrastAlignLocalFusionConfig:
     gt_anchors: bool = True
     assign_radius: float = 2.0
     detach_attention: bool = True
+    heatmap_features: bool = False
     num_proposals: int = 200
     peak_kernel: int = 5
     proposal_channels: int = 64

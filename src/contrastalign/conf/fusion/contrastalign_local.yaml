@@ -19,6 +19,7 @@ label_sigma: 0.8            # soft identity label: Gaussian std (m) over the can
 gt_anchors: true            # GT boxes join the loss's anchors in training (fusion uses the proposals only)
 assign_radius: 2.0          # a proposal lies on the GT object whose centre is nearest within this (m)
 detach_attention: true      # the detection loss does not move which candidate is picked
+heatmap_features: false     # RoI features also sample the proposal heads' class heatmaps (detached)
 num_proposals: 200
 peak_kernel: 5
 proposal_channels: 64

@@ -119,6 +119,9 @@ class ContrastAlignLocalFusion(_InstanceBase):
             proposals only, as at inference).
         assign_radius: a proposal lies on the GT object whose centre is nearest, within this (m).
         detach_attention: the fusion reads the attention without its gradient.
+        heatmap_features: the RoI features of both sides also hold the 5-point samples of their
+            proposal head's class heatmap (detached): what each branch thinks is at that place,
+            so that an anchor can look for the candidate where the camera sees its class.
         oracle: ``none`` | ``candidate`` (the exact counterpart joins the candidates) | ``match``
             (the attention is forced onto it), evaluation only.
         camera_dropout: training-time dropout of the dense camera BEV into the fuser (the
@@ -145,6 +148,7 @@ class ContrastAlignLocalFusion(_InstanceBase):
         gt_anchors: bool = True,
         assign_radius: float = 2.0,
         detach_attention: bool = True,
+        heatmap_features: bool = False,
         num_proposals: int = 200,
         peak_kernel: int = 5,
         proposal_channels: int = 64,
@@ -190,13 +194,16 @@ class ContrastAlignLocalFusion(_InstanceBase):
         self.score_threshold = float(score_threshold)
         self.label_sigma, self.assign_radius = float(label_sigma), float(assign_radius)
         self.gt_anchors, self.detach_attention = bool(gt_anchors), bool(detach_attention)
+        self.heatmap_features = bool(heatmap_features)
+        # The proposal heads' class heatmaps (10 classes) join the sampled channels.
+        heat = 10 if self.heatmap_features else 0
         self.viz_score_threshold = float(viz_score_threshold)
         self.oracle = oracle
         self.register_buffer("offsets", offset_grid(self.search_radius, self.offset_step), persistent=False)
         self.embed_dim = int(embed_dim)
-        self.embed_lidar = RoIEmbedding(5 * lidar_channels, embed_dim, embed_hidden)
-        self.embed_camera = RoIEmbedding(5 * camera_channels, embed_dim, embed_hidden)
-        self.value_camera = nn.Linear(5 * camera_channels, instance_channels)
+        self.embed_lidar = RoIEmbedding(5 * (lidar_channels + heat), embed_dim, embed_hidden)
+        self.embed_camera = RoIEmbedding(5 * (camera_channels + heat), embed_dim, embed_hidden)
+        self.value_camera = nn.Linear(5 * (camera_channels + heat), instance_channels)
         self.null_embedding = (
             nn.Parameter(torch.randn(embed_dim) / math.sqrt(embed_dim)) if null_candidate else None
         )
@@ -223,8 +230,19 @@ class ContrastAlignLocalFusion(_InstanceBase):
             cand = torch.cat([cand, extra], 2)
         return cand
 
+    def sampled(self, bev: Tensor, heatmap: Tensor | None) -> Tensor:
+        """The map the RoI features are sampled from: the BEV (B, C, H, W), with the head's class
+        heatmap (B, 10, H / s, W / s) resampled onto it (bilinear; the same extent) when
+        ``heatmap_features``."""
+        if not self.heatmap_features or heatmap is None:
+            return bev
+        if heatmap.shape[-2:] != bev.shape[-2:]:
+            heatmap = F.interpolate(heatmap, size=bev.shape[-2:], mode="bilinear", align_corners=False)
+        return torch.cat([bev, heatmap.to(bev.dtype)], 1)
+
     def candidate_features(self, camera_bev: Tensor, cand: Tensor) -> tuple[Tensor, Tensor]:
-        """Embeddings (B, N, K', D) and values (B, N, K', C_inst) of the candidates (B, N, K', 9)."""
+        """Embeddings (B, N, K', D) and values (B, N, K', C_inst) of the candidates (B, N, K', 9),
+        sampled from ``camera_bev`` (the ``sampled`` map)."""
         B, N, K = cand.shape[:3]
         f = sample_roi_features(
             camera_bev, cand.reshape(B, N * K, cand.shape[-1]), self.grid
@@ -269,8 +287,9 @@ class ContrastAlignLocalFusion(_InstanceBase):
             cand = self.candidate_boxes(
                 rois.boxes, torch.where(oracle_ok[..., None], oracle_xy, rois.boxes[..., :2])
             )
-        z_l = self.embed_lidar(sample_roi_features(lidar_bev, rois.boxes, self.grid))  # (B, N', D)
-        z_c, v_c = self.candidate_features(camera_bev, cand)
+        lidar_map = self.sampled(lidar_bev, preds_l["heatmap"])
+        z_l = self.embed_lidar(sample_roi_features(lidar_map, rois.boxes, self.grid))  # (B, N', D)
+        z_c, v_c = self.candidate_features(self.sampled(camera_bev, preds_c["heatmap"]), cand)
         logits = self.logits(z_l, z_c)  # (B, N', K' [+1])
         K = self.num_candidates
         if oracle_xy is not None:
