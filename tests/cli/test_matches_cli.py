@@ -26,7 +26,14 @@ def test_statistics_of_a_trained_contrastalign_run(tmp_path_factory):
         "spatial/graphbev_code",
         "temporal/camera_lag_s3",
     ]
-    out = json.loads((run / "eval" / "matches.json").read_text())
+    # Each call writes its own evaluation directory, with the record of what ran.
+    records = sorted((run / "eval").glob("*/matches.json"))
+    assert len(records) == 1, records
+    assert {"config.yaml", "overrides.yaml", "checkpoint.json"} <= {
+        p.name for p in records[0].parent.iterdir()
+    }
+    assert f"match statistics: {records[0]}" in r.stdout, describe(r)
+    out = json.loads(records[0].read_text())
     assert out["radius_m"] == 2.0
     for name, s in out["settings"].items():
         assert s["samples"] == 4, name
@@ -62,7 +69,8 @@ def test_other_fusions_and_missing_arguments_are_refused(tiny_run):
 @pytest.mark.slow
 def test_the_retrieval_threshold_is_an_inference_override(tmp_path_factory, tmp_path):
     # fusion.match_threshold changes no weight: contrastalign-eval and contrastalign-matches take
-    # it; above 1 (cosine similarity's maximum) nothing can match. Weight-changing keys stay refused.
+    # it; at 1 (cosine similarity's maximum; a match needs a similarity above the threshold)
+    # nothing can match, and beyond [-1, 1] it is refused. Weight-changing keys stay refused.
     run, _ = trained_run(tmp_path_factory.getbasetemp() / "ca_trained", ("fusion=contrastalign",))
     ckpt = run / "checkpoints" / "last.pt"
     out = tmp_path / "m.json"
@@ -70,7 +78,18 @@ def test_the_retrieval_threshold_is_an_inference_override(tmp_path_factory, tmp_
         "contrastalign-matches",
         [f"checkpoint={ckpt}", *EVAL, "fusion.match_threshold=1.01", "eval.noise=[clean]", f"out={out}"],
     )
+    assert r.returncode == 1 and "fusion.match_threshold=1.01" in r.stderr and "[-1, 1]" in r.stderr, (
+        describe(r)
+    )
+    before = set((run / "eval").glob("*/matches.json"))
+    r = run_cli(
+        "contrastalign-matches",
+        [f"checkpoint={ckpt}", *EVAL, "fusion.match_threshold=1.0", "eval.noise=[clean]", f"out={out}"],
+    )
     assert r.returncode == 0, describe(r)
+    # A new record beside any earlier one (none is overwritten), and the out= copy equal to it.
+    (new,) = set((run / "eval").glob("*/matches.json")) - before
+    assert new.read_text() == out.read_text()
     assert json.loads(out.read_text())["settings"]["clean"]["matched"] == 0
     r = run_cli(
         "contrastalign-eval", [f"checkpoint={ckpt}", *EVAL, "fusion.match_threshold=0.9", f"out={out}"]

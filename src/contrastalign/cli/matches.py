@@ -8,9 +8,14 @@ clean, ``spatial:graphbev_code`` and ``temporal:3``, the issue's two target sett
 per setting, the statistics of ``evaluation/matches.py``: proposal recall of each branch, how
 many LiDAR proposals found a camera match, how far away, whether it was simply the nearest
 camera proposal, whether the candidates held the object's camera counterpart, and whether the
-match is on the same object (``fusion=contrastalign`` or ``contrastalign_local``). ``checkpoint``, ``out`` (default:
-``<run dir>/eval/matches.json``), ``split`` and ``radius`` (metres, default 2) are this tool's
-arguments; every other argument is a Hydra override, as for ``contrastalign-eval``.
+match is on the same object (``fusion=contrastalign`` or ``contrastalign_local``). ``checkpoint``,
+``out``, ``run_dir``, ``split`` and ``radius`` (metres, default 2) are this tool's arguments;
+every other argument is a Hydra override, as for ``contrastalign-eval``.
+
+Like ``contrastalign-eval``, each call writes a new directory (``<run>/eval/<date>_<time>/``, or
+``run_dir=DIR``) that no later call reuses: ``matches.json`` with the record of what ran
+(``config.yaml``, ``overrides.yaml``, ``checkpoint.json``). ``out=PATH`` writes a copy of
+``matches.json`` there too.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ from pathlib import Path
 from contrastalign.cli import split_args
 from contrastalign.config.compose import ConfigError
 
-OWN_ARGS = {"checkpoint": None, "out": None, "split": "val", "radius": "2.0"}
+OWN_ARGS = {"checkpoint": None, "out": None, "run_dir": None, "split": "val", "radius": "2.0"}
 DEFAULT_NOISE = ["clean", "spatial:graphbev_code", "temporal:3"]
 PROG = "contrastalign-matches"
 # The fusions whose viz["instances"] hold retrieval matches.
@@ -34,12 +39,18 @@ def parse_args(argv: list[str]) -> tuple[dict, list[str]]:
 
 
 def match_statistics(
-    checkpoint: str, overrides: list[str], out: str | None = None, split: str = "val", radius: float = 2.0
-) -> dict[str, dict]:
-    """Setting name -> ``evaluation.matches.summarize`` dict; also written to ``out`` as JSON."""
+    checkpoint: str,
+    overrides: list[str],
+    out: str | None = None,
+    split: str = "val",
+    radius: float = 2.0,
+    run_dir: str | None = None,
+) -> tuple[dict[str, dict], Path]:
+    """Setting name -> ``evaluation.matches.summarize`` dict, and the new evaluation directory
+    whose ``matches.json`` holds it (also copied to ``out``)."""
     import torch
 
-    from contrastalign.cli.evaluate import apply_threads, checkpoint_config
+    from contrastalign.cli.evaluate import apply_threads, checkpoint_config, eval_run_dir, write_record
     from contrastalign.data.dataset import build_dataset
     from contrastalign.data.misalign import Corrupt, parse_noise
     from contrastalign.engine.checkpoint import CheckpointError, load_checkpoint, load_model_state
@@ -57,6 +68,15 @@ def match_statistics(
             "contrastalign-matches reads an instance fusion's matches (fusion=contrastalign or contrastalign_local)"
         )
     apply_threads(cfg)
+    record_dir = eval_run_dir(checkpoint, run_dir)
+    write_record(
+        record_dir,
+        cfg,
+        state,
+        checkpoint,
+        overrides,
+        {"checkpoint": checkpoint, "out": out, "split": split, "radius": radius, "run_dir": run_dir},
+    )
     torch.manual_seed(int(cfg.seed))
     model = build_detector(cfg)
     load_model_state(model, state["model"], str(checkpoint))
@@ -88,12 +108,12 @@ def match_statistics(
                 desc=setting.name,
             )
         stats["clean" if setting.kind == "clean" else f"{setting.kind}/{setting.name}"] = summarize(counts)
-    out_path = Path(out) if out else Path(checkpoint).resolve().parent.parent / "eval" / "matches.json"
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    out_path.write_text(
-        json.dumps({"checkpoint": str(checkpoint), "radius_m": radius, "settings": stats}, indent=2)
-    )
-    return stats
+    text = json.dumps({"checkpoint": str(checkpoint), "radius_m": radius, "settings": stats}, indent=2)
+    (record_dir / "matches.json").write_text(text)
+    if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        Path(out).write_text(text)
+    return stats, record_dir
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -110,11 +130,14 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         radius = float(own["radius"])
-        stats = match_statistics(own["checkpoint"], overrides, own["out"], own["split"], radius)
+        stats, record_dir = match_statistics(
+            own["checkpoint"], overrides, own["out"], own["split"], radius, own["run_dir"]
+        )
     except (ConfigError, CheckpointError, OSError, ValueError) as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return 1
     print(format_match_table(stats))
+    print(f"\nmatch statistics: {record_dir / 'matches.json'}")
     return 0
 
 
