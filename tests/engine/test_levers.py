@@ -99,3 +99,27 @@ def test_auto_autocast_is_bf16_only_where_native():
     assert resolve_autocast("auto", cpu) == ("bf16" if native_bf16(cpu) else "none")
     for name in ("none", "bf16", "fp16"):
         assert resolve_autocast(name, cpu) == name
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU; none on this machine")
+def test_the_levers_on_a_gpu():
+    """channels_last and the auto precision on CUDA: the same fused BEV as the eager fp32 model
+    (channels_last), and a finite training step under the precision ``auto`` resolves to."""
+    eager, nhwc, batch = _pair("concat")
+    dev = torch.device("cuda")
+    eager, nhwc, batch = eager.to(dev).eval(), nhwc.to(dev), batch.to(dev)
+    apply_channels_last(nhwc)
+    nhwc.eval()
+    with torch.no_grad():
+        a, b = eager(batch)[1]["fused"], nhwc(batch)[1]["fused"].contiguous()
+    torch.testing.assert_close(b, a, rtol=1e-2, atol=1e-3)  # cuDNN picks other algorithms per layout
+    choice = resolve_autocast("auto", dev)
+    assert choice == ("bf16" if torch.cuda.is_bf16_supported() else "none")
+    nhwc.train()
+    dtype = torch.bfloat16 if choice == "bf16" else None
+    with torch.autocast("cuda", dtype=dtype, enabled=dtype is not None):
+        loss = sum(nhwc(batch).values())
+    loss.backward()
+    assert torch.isfinite(loss)
+    grads = [p.grad for p in nhwc.parameters() if p.grad is not None]
+    assert grads and all(torch.isfinite(g).all() for g in grads)

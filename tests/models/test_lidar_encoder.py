@@ -219,3 +219,24 @@ def test_real_nuscenes_cloud_gives_a_finite_bev(nusc_mini2):
     enc = PillarEncoder([-54, -54, -5, 54, 54, 3], [-54, 54, 1.2], [-54, 54, 1.2], **SMALL)
     bev = enc(points_batch(pts))
     assert bev.shape == (1, 16, 90, 90) and torch.isfinite(bev).all()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_scatter_matches_a_loop_forward_and_backward(seed):
+    """The channel-major scatter (docs/performance.md) against a per-pillar loop: the same canvas,
+    and each pillar's feature gradient is the upstream gradient at its cell."""
+    g = torch.Generator().manual_seed(seed)
+    B, ny, nx, C, P = 2, 5, 7, 4, 20
+    cells = torch.randperm(B * ny * nx, generator=g)[:P]
+    coords = torch.stack([cells // (ny * nx), (cells // nx) % ny, cells % nx], 1)
+    feats = torch.randn(P, C, generator=g, requires_grad=True)
+    canvas = scatter_pillars(feats, coords, B, (ny, nx))
+    want = torch.zeros(B, C, ny, nx)
+    for p in range(P):
+        b, r, c = coords[p].tolist()
+        want[b, :, r, c] = feats[p].detach()
+    assert canvas.is_contiguous() and torch.equal(canvas, want)
+    up = torch.randn(B, C, ny, nx, generator=g)
+    (canvas * up).sum().backward()
+    expect = torch.stack([up[b, :, r, c] for b, r, c in coords.tolist()])
+    assert torch.equal(feats.grad, expect)
