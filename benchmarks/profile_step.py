@@ -18,7 +18,7 @@ up under ``backward``):
   optimiser (clip + step + schedule), data (the loader's wait).
 
 Per part it reports ms per step, its share, the FLOPs that ``torch.utils.flop_counter`` counts
-(forward + backward of its convolutions and matrix products) and its *floor*: those FLOPs at the
+(its convolutions and matrix products: 3x the forward's, see ``part_flops``) and its *floor*: those FLOPs at the
 GEMM rate measured on this machine at this thread count (a 1024^3 float32 matmul); parts with
 few FLOPs are bandwidth-bound and their floor is left out. It also lists the top operators by
 self CPU time. Writes ``benchmarks/results/profile_step.json``.
@@ -190,13 +190,24 @@ def region_times(prof, steps: int) -> dict[str, float]:
 
 
 def part_flops(model, trainer, batch, modules) -> dict[str, float]:
-    """FLOPs of one training step (forward + backward) per part, from the module hierarchy."""
+    """FLOPs of one training step per part: 3x its forward FLOPs, from the module hierarchy.
+
+    ``FlopCounterMode`` attributes forward FLOPs to the modules that run them, but it cannot
+    attribute a backward op to a module reliably (autograd runs it outside every module's
+    forward), so the forward is counted per part and the backward only as a whole. A
+    convolution's or matmul's backward costs two forwards (the input and weight gradients), so a
+    part's training FLOPs are taken as 3x its forward; ``total`` and ``total_forward`` are the
+    counted ones (forward + backward of the whole step, and the forward alone).
+    """
     counter = FlopCounterMode(display=False)
     with counter:
         losses = model(batch)
+    by_module = counter.get_flop_counts()
+    forward_total = float(sum(by_module.get("Global", {}).values()))
+    backward = FlopCounterMode(display=False)
+    with backward:
         sum(losses.values()).backward()
     model.zero_grad(set_to_none=True)
-    by_module = counter.get_flop_counts()
     # Keys are the modules' qualified names under the root's class name ("FusionDetector.head").
     root = type(model).__name__
     names = {id(m): f"{root}.{n}" if n else root for n, m in model.named_modules()}
@@ -205,12 +216,13 @@ def part_flops(model, trainer, batch, modules) -> dict[str, float]:
         key = names.get(id(mod))
         if key is None:
             continue
-        out[part] = float(sum(by_module.get(key, {}).values()))
+        out[part] = 3.0 * float(sum(by_module.get(key, {}).values()))
     if "fuser" in out and "fusion (instance path)" in out:
         out["fusion (instance path)"] -= out["fuser"]
     if "decoder" in out and "head and assignment" in out:
         out["head and assignment"] -= out["decoder"]
-    out["total"] = float(sum(by_module.get("Global", {}).values()))
+    out["total_forward"] = forward_total
+    out["total"] = forward_total + float(sum(backward.get_flop_counts().get("Global", {}).values()))
     return out
 
 
@@ -293,6 +305,7 @@ def profile_one(fusion: str, threads: int, steps: int, warmup: int, overrides: l
         "step_ms": round(1e3 * wall, 1),
         "parts": rows,
         "flops_total_gflop": round(flops["total"] / 1e9, 2),
+        "flops_forward_gflop": round(flops["total_forward"] / 1e9, 2),
         "gemm_gflops": round(rate / 1e9, 1),
         "bandwidth_gbs": round(bw / 1e9, 1),
         "step_floor_ms": round(1e3 * flops["total"] / rate, 1),

@@ -1,0 +1,8 @@
+- preset=bench
+- data.seed=100
+- data.num_val=600
+- eval.noise=[clean,spatial:graphbev_code,temporal:3]
+- trainer.init_from=/work/runs/s100_pre/0/checkpoints/last.pt
+- trainer.threads=1
+- trainer.progress=false
+- fusion=contrastalign

@@ -1,0 +1,15 @@
+- preset=bench
+- data.seed=100
+- data.num_val=600
+- eval.noise=[clean,spatial:graphbev_code,temporal:3]
+- trainer.init_from=/work/runs/s100_pre/0/checkpoints/last.pt
+- trainer.threads=1
+- trainer.progress=false
+- fusion=contrastalign_local
+- data.augment.misalign_prob=0.5
+- data.augment.misalign_mode=graphbev_code
+- data.augment.lag_prob=0.25
+- data.augment.lag_max_s=0.5
+- fusion.camera_dropout=0.2
+- fusion.heatmap_features=true
+- fusion.loss_weight=1.0

@@ -1,0 +1,5 @@
+- seed=0
+- data.seed=100
+- data.num_val=600
+- trainer.threads=1
+- trainer.progress=False
