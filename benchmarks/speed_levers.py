@@ -17,8 +17,9 @@ load falls on all of them alike:
 - ``channels_last+compile``: both.
 
 With ``--baseline-ref REF`` the script also times ``eager`` in the code of commit REF (a
-temporary ``git worktree`` on ``PYTHONPATH``, in a subprocess of its own), alternating with the
-current code's ``eager`` run by run, so that the algorithmic changes since REF are measured too.
+temporary ``git worktree`` on ``PYTHONPATH``, in a subprocess of its own) right after the current
+code's variants, so that the algorithmic changes since REF are measured too. It runs alone, not
+in turns with them: a change of load between the two shows in that ratio (``docs/performance.md``).
 
 Reported per variant: median ms per step, its speed-up over ``eager`` (and over REF), and the
 speed-up of a 900-step training, compile time included: ``900 t_eager / (compile_s + 900 t)``.
