@@ -134,3 +134,16 @@ def proc_kib(file: str, field: str, pid: int | str = "self") -> int | None:
     except (OSError, ValueError, IndexError):
         return None
     return None
+
+
+def write_cpu_runs(path: Path, runs: list) -> None:
+    """``runs`` as a results file with the machine and its CPU capability (the ISA torch uses)."""
+    write_json(
+        Path(path),
+        {
+            "machine": machine(torch.device("cpu")),
+            "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            "runs": runs,
+        },
+    )
+    print(f"\nwrote {path}")

@@ -38,7 +38,7 @@ from torch.profiler import ProfilerActivity, profile, record_function
 from torch.utils.flop_counter import FlopCounterMode
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import RESULTS, finish_context, machine, run_context, write_json  # noqa: E402
+from _common import RESULTS, finish_context, run_context, write_cpu_runs  # noqa: E402
 
 from contrastalign.config.compose import compose_config  # noqa: E402
 from contrastalign.data.dataset import build_dataset  # noqa: E402
@@ -353,15 +353,7 @@ def main(argv=None) -> int:
             r = profile_one(f, t, steps, warmup, args.set)
             print_run(r)
             runs.append(r)
-    write_json(
-        Path(args.out),
-        {
-            "machine": machine(torch.device("cpu")),
-            "cpu_capability": torch.backends.cpu.get_cpu_capability(),
-            "runs": runs,
-        },
-    )
-    print(f"\nwrote {args.out}")
+    write_cpu_runs(args.out, runs)
     return 0
 
 

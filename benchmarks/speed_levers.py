@@ -41,7 +41,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import RESULTS, ROOT, finish_context, machine, run_context, write_json  # noqa: E402
+from _common import RESULTS, ROOT, finish_context, run_context, write_cpu_runs  # noqa: E402
 
 OUT = RESULTS / "speed_levers.json"
 VARIANTS = ("eager", "channels_last", "compile", "channels_last+compile")
@@ -206,15 +206,7 @@ def main(argv=None) -> int:
                     "context": ctx,
                 }
             )
-    write_json(
-        Path(args.out),
-        {
-            "machine": machine(torch.device("cpu")),
-            "cpu_capability": torch.backends.cpu.get_cpu_capability(),
-            "runs": runs,
-        },
-    )
-    print(f"\nwrote {args.out}")
+    write_cpu_runs(args.out, runs)
     return 0
 
 
