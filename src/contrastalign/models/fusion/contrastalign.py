@@ -35,7 +35,7 @@ object is also offered that object's true camera counterpart (``Batch.counterpar
 the place where the camera branch put the object: ``candidate`` adds it to the K candidates,
 ``match`` forces the match to it with weight 1. That is the ceiling of what retrieval can give.
 
-Speed (``docs/performance.md``; the results are the same to float rounding):
+Speed (``docs/benchmarks.md``; the results are the same to float rounding):
 - one RoI-feature and embedding pass serves both the loss and the retrieval: the GT RoIs are
   appended after the predicted proposals, so the retrieval reads the first rows;
 - the fuser's 3 x 3 convolution is split by input channels: the dense part runs on

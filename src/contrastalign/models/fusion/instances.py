@@ -15,7 +15,7 @@ c_left, c_right] ... formed by concatenating all sampling features" -> (N, 5 x C
   (an oriented Gaussian), used by InstanceFusion and by ``instances_only``.
 - ``conv_splat_instances``: ``conv2d(splat_instances(...), weight)`` computed on the footprints
   only. The instance channels of the fuser's input are zero outside the few footprints, so the
-  fusions convolve them this way instead of densely (``docs/performance.md``).
+  fusions convolve them this way instead of densely (``docs/benchmarks.md``).
 - ``avg_pool_bev``: ``F.avg_pool2d(x, s)`` by strided adds (the proposal heads' input; the NCHW
   CPU kernel of ``avg_pool2d`` is about 10x slower at these sizes).
 
