@@ -6,7 +6,7 @@ the nuScenes metric of ``evaluation/metrics.py``. With AdamW lr 2e-3, one-cycle 
 grad clip 35, the mAP over the present classes was 0.86 at 50 steps, 0.90 at 150 and 0.92 at 300
 (the lead, LSS view transform, ~1.3 s per step). With DepthLSS, the demo default since, it was
 0.87 at 50 and 0.93 at 100 (2.9 s per step on 1 thread). That makes minutes of CPU, so this test
-is marked slow. docs/performance.md has the timings.
+is marked slow. docs/benchmarks.md ("Tests that measure time") has the timings.
 """
 
 from __future__ import annotations
