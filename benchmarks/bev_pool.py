@@ -40,7 +40,7 @@ import torch
 
 from contrastalign.data.synthetic.rig import load_rig
 from contrastalign.geometry.grid import BEVGrid
-from contrastalign.models.view_transforms.bev_pool import (
+from contrastalign.models.camera.bev_pool import (
     PoolIndex,
     SplatPlan,
     bev_pool_fast,
@@ -48,7 +48,7 @@ from contrastalign.models.view_transforms.bev_pool import (
     bev_pool_sort_interval,
     metric_to_coords,
 )
-from contrastalign.models.view_transforms.lss import frustum_to_lidar, make_frustum
+from contrastalign.models.camera.lss import frustum_to_lidar, make_frustum
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "bev_pool.json"

@@ -30,9 +30,9 @@ import torch
 
 from contrastalign.data.collate import Batch
 from contrastalign.data.synthetic.rig import load_rig
-from contrastalign.models.image_encoder import ImageEncoder
-from contrastalign.models.view_transforms.depth_lss import DepthLSSTransform
-from contrastalign.models.view_transforms.lss import LSSTransform
+from contrastalign.models.camera.depth_lss import DepthLSSTransform
+from contrastalign.models.camera.encoder import ImageEncoder
+from contrastalign.models.camera.lss import LSSTransform
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "camera_latency.json"

@@ -27,10 +27,10 @@ import numpy as np
 import torch
 
 from contrastalign.data.collate import Batch
-from contrastalign.models.bev_decoder import BEVDecoder
+from contrastalign.models.heads.bev_decoder import BEVDecoder
 from contrastalign.models.heads.centerpoint import CenterPointHead
 from contrastalign.models.heads.transfusion import TransFusionHead
-from contrastalign.models.lidar_encoders import PillarEncoder
+from contrastalign.models.lidar.encoders import PillarEncoder
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "lidar_head_latency.json"

@@ -60,8 +60,8 @@ from contrastalign.config.compose import compose_config
 from contrastalign.data.collate import Batch, collate
 from contrastalign.data.dataset import build_dataset
 from contrastalign.geometry.grid import BEVGrid
+from contrastalign.models.camera.bev_pool import PoolIndex, bev_pool
 from contrastalign.models.detector import FusionDetector, build_detector
-from contrastalign.models.view_transforms.bev_pool import PoolIndex, bev_pool
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "model_latency.json"

@@ -14,11 +14,11 @@ def test_each_enum_is_what_its_code_accepts():
     from contrastalign.data.misalign import KINDS, SPATIAL_PRESETS, TRAIN_MISALIGN_MODES
     from contrastalign.engine.checkpoint import INIT_FUSER
     from contrastalign.engine.run import autocast_dtype
+    from contrastalign.models.camera.backbones import BACKBONES
+    from contrastalign.models.camera.graph_depth import KNN_BACKENDS
+    from contrastalign.models.camera.lss import BEV_POOL_CHOICES
     from contrastalign.models.fusion.contrastalign import INSTANCE_CONV, ORACLE
     from contrastalign.models.heads.targets import RADIUS_RULES
-    from contrastalign.models.image_backbones import BACKBONES
-    from contrastalign.models.view_transforms.graph_depth import KNN_BACKENDS
-    from contrastalign.models.view_transforms.lss import BEV_POOL_CHOICES
 
     expected = {
         C.InitFuser: INIT_FUSER,

@@ -12,9 +12,9 @@ import pytest
 import torch
 from torch import nn
 
-from contrastalign.models.backbone_weights import PretrainedFormat, detect_format, swin_from_mmdet
-from contrastalign.models.image_backbones import PatchMerging
-from contrastalign.models.image_encoder import ImageEncoder, PretrainedWeightsError
+from contrastalign.models.camera.backbone_weights import PretrainedFormat, detect_format, swin_from_mmdet
+from contrastalign.models.camera.backbones import PatchMerging
+from contrastalign.models.camera.encoder import ImageEncoder, PretrainedWeightsError
 
 EMBED, DEPTHS, HEADS, WINDOW = 96, (2, 2, 6, 2), (3, 6, 12, 24), 7
 
@@ -216,7 +216,7 @@ def test_format_detection_and_a_wrong_file(tmp_path):
     )
     assert detect_format({"features.0.0.weight": torch.zeros(1)}) == PretrainedFormat.TORCHVISION
     # A ResNet's weights do not fit Swin: the missing keys fail the strict load.
-    from contrastalign.models.image_backbones import build_backbone
+    from contrastalign.models.camera.backbones import build_backbone
 
     torch.save(build_backbone("resnet18").state_dict(), tmp_path / "r18.pth")
     with pytest.raises(PretrainedWeightsError, match="missing keys"):

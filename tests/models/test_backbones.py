@@ -11,13 +11,13 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from contrastalign.models.image_backbones import (
+from contrastalign.models.camera.backbones import (
     SwinBlock,
     WindowAttention,
     build_backbone,
     window_attention_mask,
 )
-from contrastalign.models.image_encoder import ImageEncoder, PretrainedWeightsError
+from contrastalign.models.camera.encoder import ImageEncoder, PretrainedWeightsError
 
 ARCHS = ["tiny", "resnet18", "resnet50", "swin_t"]
 

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from contrastalign.data.collate import Batch
 from contrastalign.geometry.grid import BEVGrid
-from contrastalign.models.view_transforms.bev_pool import (
+from contrastalign.models.camera.bev_pool import (
     POOL_IMPLS,
     PlanCache,
     PoolIndex,
@@ -20,7 +20,7 @@ from contrastalign.models.view_transforms.bev_pool import (
     bev_splat,
     metric_to_coords,
 )
-from contrastalign.models.view_transforms.lss import BEV_POOL_CHOICES, LSSTransform
+from contrastalign.models.camera.lss import BEV_POOL_CHOICES, LSSTransform
 
 IMPLS = sorted(POOL_IMPLS)
 

@@ -11,9 +11,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from contrastalign.data.collate import Batch
-from contrastalign.models.image_encoder import ImageEncoder
-from contrastalign.models.view_transforms.depth_loss import depth_bce_loss, depth_targets
-from contrastalign.models.view_transforms.depth_lss import DepthLSSTransform, dtransform_strides
+from contrastalign.models.camera.depth_loss import depth_bce_loss, depth_targets
+from contrastalign.models.camera.depth_lss import DepthLSSTransform, dtransform_strides
+from contrastalign.models.camera.encoder import ImageEncoder
 
 H_IMG, W_IMG = 64, 176
 

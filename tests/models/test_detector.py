@@ -23,8 +23,8 @@ from contrastalign.config.compose import compose_config
 from contrastalign.data.collate import Batch, collate
 from contrastalign.data.dataset import build_dataset
 from contrastalign.geometry.grid import BEVGrid
+from contrastalign.models.camera.depth_lss import DepthLSSTransform
 from contrastalign.models.detector import build_detector
-from contrastalign.models.view_transforms.depth_lss import DepthLSSTransform
 
 CONF = files("contrastalign.conf")
 FUSIONS = sorted(

@@ -18,13 +18,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from contrastalign.data.collate import collate
-from contrastalign.models.view_transforms.depth_lss import DepthLSSTransform
-from contrastalign.models.view_transforms.graph_depth import (
+from contrastalign.models.camera.depth_lss import DepthLSSTransform
+from contrastalign.models.camera.graph_depth import (
     GraphDepthLSSTransform,
     image_knn,
     neighbour_depth_image,
 )
-from contrastalign.models.view_transforms.lss import project_points
+from contrastalign.models.camera.lss import project_points
 
 H_IMG, W_IMG = 96, 160
 

@@ -15,9 +15,9 @@ from hypothesis import strategies as st
 
 from contrastalign.config.compose import compose_config
 from contrastalign.data.collate import collate
+from contrastalign.models.camera.graph_depth import GraphDepthLSSTransform
 from contrastalign.models.fusion.concat import ConvFuser
 from contrastalign.models.fusion.graphbev import GlobalAlign, GraphBEVFusion, warp_bev
-from contrastalign.models.view_transforms.graph_depth import GraphDepthLSSTransform
 
 H_IMG, W_IMG = 96, 160
 

@@ -13,7 +13,8 @@ from factories import make_sample
 from contrastalign.config.compose import compose_config
 from contrastalign.data.collate import collate
 from contrastalign.geometry.grid import BEVGrid
-from contrastalign.models.heads.centerpoint import CenterPointHead, topk_peaks
+from contrastalign.models.heads.centerpoint import CenterPointHead
+from contrastalign.models.heads.common import topk_peaks
 from contrastalign.models.heads.transfusion import TransFusionHead
 
 XB, YB = [-16.0, 16.0, 1.0], [-16.0, 16.0, 1.0]  # 32 x 32 cells
@@ -292,7 +293,7 @@ def test_real_nuscenes_boxes_with_nan_velocity(nusc_mini2):
 
 
 def test_bev_decoder_keeps_the_grid_and_checks_strides():
-    from contrastalign.models.bev_decoder import BEVDecoder, build_bev_decoder
+    from contrastalign.models.heads.bev_decoder import BEVDecoder, build_bev_decoder
 
     dec = BEVDecoder(6, **DECODER)
     out = dec(torch.randn(2, 6, 12, 20))

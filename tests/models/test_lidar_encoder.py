@@ -10,8 +10,8 @@ from factories import make_sample
 from contrastalign.config.compose import compose_config
 from contrastalign.data.collate import Batch, collate
 from contrastalign.geometry.grid import BEVGrid
-from contrastalign.models.lidar_encoders import PillarEncoder, PillarFeatureNet, scatter_pillars
-from contrastalign.models.voxelize import voxelize
+from contrastalign.models.lidar.encoders import PillarEncoder, PillarFeatureNet, scatter_pillars
+from contrastalign.models.lidar.voxelize import voxelize
 
 SMALL = dict(
     pfn_channels=8,

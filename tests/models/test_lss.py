@@ -15,9 +15,9 @@ from hypothesis import strategies as st
 
 from contrastalign.data.collate import Batch
 from contrastalign.geometry.transforms import quat_to_matrix
-from contrastalign.models.image_encoder import ImageEncoder
-from contrastalign.models.view_transforms.depth_lss import DepthLSSTransform
-from contrastalign.models.view_transforms.lss import (
+from contrastalign.models.camera.depth_lss import DepthLSSTransform
+from contrastalign.models.camera.encoder import ImageEncoder
+from contrastalign.models.camera.lss import (
     LSSTransform,
     depth_bins,
     frustum_to_lidar,

@@ -8,7 +8,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from contrastalign.models.voxelize import pillar_grid_shape, voxelize
+from contrastalign.models.lidar.voxelize import pillar_grid_shape, voxelize
 
 PCR = [-4.0, -3.0, -2.0, 4.0, 3.0, 1.0]
 PILLAR = [0.5, 0.75]

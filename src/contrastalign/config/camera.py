@@ -16,9 +16,9 @@ from contrastalign.config.choices import Arch, BevPool
 # ---------------------------------------------------------------- backbone/ (image encoder)
 @dataclass
 class BackboneConfig:
-    """``models/image_encoder.py:ImageEncoder``: trunk + GeneralizedLSSFPN to one stride."""
+    """``models/camera/encoder.py:ImageEncoder``: trunk + GeneralizedLSSFPN to one stride."""
 
-    _target_: str = "contrastalign.models.image_encoder.ImageEncoder"
+    _target_: str = "contrastalign.models.camera.encoder.ImageEncoder"
     arch: Arch = MISSING
     # BEVFusion GeneralizedLSSFPN: 256 channels at stride 8 (256 x 704 -> 32 x 88).
     out_channels: int = 256
@@ -69,12 +69,12 @@ class SwinTBackboneConfig(BackboneConfig):
 # ---------------------------------------------------------------- view_transform/
 @dataclass
 class LSSConfig:
-    """``models/view_transforms/lss.py:LSSTransform`` (BEVFusion LSSTransform).
+    """``models/camera/lss.py:LSSTransform`` (BEVFusion LSSTransform).
 
     ``in_channels`` is not configured: the detector passes the encoder's ``out_channels``.
     """
 
-    _target_: str = "contrastalign.models.view_transforms.lss.LSSTransform"
+    _target_: str = "contrastalign.models.camera.lss.LSSTransform"
     out_channels: int = 80  # BEVFusion camera BEV channels (ConvFuser input 80 + 256)
     image_size: list[int] = field(default_factory=lambda: ["${image.height}", "${image.width}"])
     feature_stride: int = "${backbone.stride}"  # type: ignore[assignment]
@@ -94,9 +94,9 @@ class LSSConfig:
 
 @dataclass
 class DepthLSSConfig(LSSConfig):
-    """``models/view_transforms/depth_lss.py:DepthLSSTransform`` (BEVFusion DepthLSSTransform)."""
+    """``models/camera/depth_lss.py:DepthLSSTransform`` (BEVFusion DepthLSSTransform)."""
 
-    _target_: str = "contrastalign.models.view_transforms.depth_lss.DepthLSSTransform"
+    _target_: str = "contrastalign.models.camera.depth_lss.DepthLSSTransform"
     depth_in_channels: int = 1  # the sparse LiDAR depth image
     dtransform_channels: list[int] = field(default_factory=lambda: [8, 32, 64])  # BEVFusion dtransform
     # Width of depthnet's two 3x3 convs; null = the image feature channels (BEVFusion).

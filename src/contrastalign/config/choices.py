@@ -56,7 +56,7 @@ class InitFuser(Choice):
 
 
 class Arch(Choice):
-    """``backbone.arch`` (models/image_backbones.py ``BACKBONES``)."""
+    """``backbone.arch`` (models/camera/backbones.py ``BACKBONES``)."""
 
     tiny = "tiny"
     resnet18 = "resnet18"
@@ -65,7 +65,7 @@ class Arch(Choice):
 
 
 class BevPool(Choice):
-    """``view_transform.bev_pool`` (models/view_transforms/lss.py ``BEV_POOL_CHOICES``)."""
+    """``view_transform.bev_pool`` (models/camera/lss.py ``BEV_POOL_CHOICES``)."""
 
     fast = "fast"
     fused = "fused"

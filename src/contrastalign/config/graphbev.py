@@ -18,14 +18,14 @@ from contrastalign.config.choices import KnnBackend
 
 @dataclass
 class GraphLSSConfig(LSSConfig):
-    """``models/view_transforms/graph_depth.py:GraphDepthLSSTransform`` (GraphBEV LocalAlign).
+    """``models/camera/graph_depth.py:GraphDepthLSSTransform`` (GraphBEV LocalAlign).
 
     The depth branch sees ``1 + k`` channels: the point's own depth and its ``k`` nearest
     projected neighbours' depths, each group through its own 1x1 conv (the paper's dual depth
     encoding) before BEVFusion's strided ``dtransform`` convs.
     """
 
-    _target_: str = "contrastalign.models.view_transforms.graph_depth.GraphDepthLSSTransform"
+    _target_: str = "contrastalign.models.camera.graph_depth.GraphDepthLSSTransform"
     # K nearest projected LiDAR neighbours in the image plane: the top-level knob ``k``
     # (GraphBEV's released bevfusion_graph config: K_graph = 8).
     k: int = "${k}"  # type: ignore[assignment]

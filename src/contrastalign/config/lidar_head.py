@@ -19,7 +19,7 @@ from contrastalign.config.choices import RadiusRule
 class PillarsConfig:
     """``models.lidar_encoders.PillarEncoder``: pillars -> PFN -> canvas -> SECOND + FPN."""
 
-    _target_: str = "contrastalign.models.lidar_encoders.PillarEncoder"
+    _target_: str = "contrastalign.models.lidar.encoders.PillarEncoder"
     point_cloud_range: list[float] = MISSING
     xbound: list[float] = MISSING
     ybound: list[float] = MISSING

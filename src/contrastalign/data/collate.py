@@ -80,7 +80,7 @@ class Batch:
 
         ``[u'·d, v'·d, d, 1]``-style: apply to homogeneous augmented LiDAR points, divide the
         first two rows by the third (depth) *after* the intrinsics and before ``post_rot``; use
-        ``project_points`` in ``models/view_transforms/lss.py`` for the full chain. Here we return
+        ``project_points`` in ``models/camera/lss.py`` for the full chain. Here we return
         ``K4 @ inv(cam2lidar) @ inv(lidar_aug)`` with ``K4`` the 4x4-padded intrinsics.
         """
         B, C = self.intrinsics.shape[:2]

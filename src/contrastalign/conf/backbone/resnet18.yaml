@@ -3,7 +3,7 @@ defaults:
   - resnet18_schema
   - _self_
 
-_target_: contrastalign.models.image_encoder.ImageEncoder
+_target_: contrastalign.models.camera.encoder.ImageEncoder
 arch: resnet18
 out_channels: 256  # BEVFusion neck width
 stride: 8

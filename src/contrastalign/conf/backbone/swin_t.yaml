@@ -3,7 +3,7 @@ defaults:
   - swin_t_schema
   - _self_
 
-_target_: contrastalign.models.image_encoder.ImageEncoder
+_target_: contrastalign.models.camera.encoder.ImageEncoder
 arch: swin_t
 embed_dim: 96
 depths: [2, 2, 6, 2]

@@ -3,7 +3,7 @@ defaults:
   - tiny_schema
   - _self_
 
-_target_: contrastalign.models.image_encoder.ImageEncoder
+_target_: contrastalign.models.camera.encoder.ImageEncoder
 arch: tiny
 widths: [16, 32, 64, 128]  # stem, then stages at strides 4, 8, 16
 blocks: [1, 1, 1]

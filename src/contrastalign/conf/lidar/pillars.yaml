@@ -4,7 +4,7 @@ defaults:
   - pillars_schema
   - _self_
 
-_target_: contrastalign.models.lidar_encoders.PillarEncoder
+_target_: contrastalign.models.lidar.encoders.PillarEncoder
 point_cloud_range: ${grid.point_cloud_range}
 xbound: ${grid.xbound}
 ybound: ${grid.ybound}

@@ -3,7 +3,7 @@ defaults:
   - depth_lss_schema
   - _self_
 
-_target_: contrastalign.models.view_transforms.depth_lss.DepthLSSTransform
+_target_: contrastalign.models.camera.depth_lss.DepthLSSTransform
 out_channels: 80                  # BEVFusion camera BEV channels
 image_size: ["${image.height}", "${image.width}"]
 feature_stride: ${backbone.stride}

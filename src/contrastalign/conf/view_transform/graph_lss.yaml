@@ -4,7 +4,7 @@ defaults:
   - graph_lss_schema
   - _self_
 
-_target_: contrastalign.models.view_transforms.graph_depth.GraphDepthLSSTransform
+_target_: contrastalign.models.camera.graph_depth.GraphDepthLSSTransform
 out_channels: 80                  # BEVFusion camera BEV channels
 image_size: ["${image.height}", "${image.width}"]
 feature_stride: ${backbone.stride}

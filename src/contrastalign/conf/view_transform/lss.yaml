@@ -3,7 +3,7 @@ defaults:
   - lss_schema
   - _self_
 
-_target_: contrastalign.models.view_transforms.lss.LSSTransform
+_target_: contrastalign.models.camera.lss.LSSTransform
 out_channels: 80                  # BEVFusion camera BEV channels
 image_size: ["${image.height}", "${image.width}"]
 feature_stride: ${backbone.stride}

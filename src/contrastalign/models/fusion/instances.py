@@ -34,7 +34,8 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from contrastalign.geometry.grid import BEVGrid
-from contrastalign.models.heads.centerpoint import CenterPointHead, topk_peaks
+from contrastalign.models.heads.centerpoint import CenterPointHead
+from contrastalign.models.heads.common import topk_peaks
 
 __all__ = [
     "Proposals",

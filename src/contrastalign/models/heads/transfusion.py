@@ -27,16 +27,16 @@ from torch import Tensor, nn
 from contrastalign.classes import CLASS_TO_ID
 from contrastalign.data.collate import Batch
 from contrastalign.geometry.grid import BEVGrid
-from contrastalign.models.bev_decoder import build_bev_decoder
 from contrastalign.models.heads.assign import assign
-from contrastalign.models.heads.centerpoint import (
+from contrastalign.models.heads.bev_decoder import build_bev_decoder
+from contrastalign.models.heads.coder import CODE_SIZE, BoxCoder
+from contrastalign.models.heads.common import (
     HEATMAP_INIT_BIAS,
     check_bev_size,
     check_decoder_fits,
     select_detections,
     topk_peaks,
 )
-from contrastalign.models.heads.coder import CODE_SIZE, BoxCoder
 from contrastalign.models.heads.targets import batch_heatmap_targets
 from contrastalign.models.losses import gaussian_focal_loss, sigmoid_focal_loss, weighted_l1_loss
 from contrastalign.models.types import Detections

@@ -1,6 +1,6 @@
 """Published backbone weights, renamed to this library's modules (``backbone.pretrained``).
 
-Swin-T is named as torchvision's ``swin_t`` (``models/image_backbones.py``), so a torchvision
+Swin-T is named as torchvision's ``swin_t`` (``models/camera/backbones.py``), so a torchvision
 state dict needs no renaming: only its classifier (``head.*``) is left over, and the output
 LayerNorms of the levels before the last (``norm0 .. norm2``), which torchvision has not, keep
 their initialisation. mmdetection names Swin differently, and BEVFusion's nuImages-pretrained
@@ -136,7 +136,7 @@ def adapt_pretrained(
     loader's warning; the output LayerNorms torchvision has not (``norm0 .. norm2``) may be
     missing and keep their initialisation. Other trunks: ``state`` as it is.
     """
-    from contrastalign.models.image_backbones import SwinTransformer
+    from contrastalign.models.camera.backbones import SwinTransformer
 
     if not isinstance(module, SwinTransformer):
         return state, [], set(), PretrainedFormat.TORCHVISION

@@ -24,8 +24,8 @@ from torch import Tensor, nn
 
 from contrastalign.data.collate import Batch
 from contrastalign.geometry.grid import BEVGrid
-from contrastalign.models.bev_decoder import SECOND, SECONDFPN
-from contrastalign.models.voxelize import Pillars, pillar_grid_shape, voxelize
+from contrastalign.models.heads.bev_decoder import SECOND, SECONDFPN
+from contrastalign.models.lidar.voxelize import Pillars, pillar_grid_shape, voxelize
 
 __all__ = ["PillarFeatureNet", "scatter_pillars", "PillarEncoder"]
 
@@ -120,7 +120,7 @@ class PillarEncoder(nn.Module):
         point_cloud_range: [x_min, y_min, z_min, x_max, y_max, z_max] metres (``grid.point_cloud_range``).
         xbound, ybound: the output BEV grid ``[min, max, step]`` (``grid.xbound``/``grid.ybound``).
         pillar_size: (px, py) metres, or None to derive it from the grid cell and the strides.
-        max_points_per_pillar, max_pillars: voxelisation limits (``models/voxelize.py`` rule).
+        max_points_per_pillar, max_pillars: voxelisation limits (``models/lidar/voxelize.py`` rule).
         point_features: features per input point (5: x, y, z, intensity, ring).
         pfn_channels: PFN output channels (the canvas channels).
         backbone_channels, layer_nums, layer_strides: SECOND stages on the pillar canvas.

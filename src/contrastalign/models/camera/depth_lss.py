@@ -18,7 +18,7 @@ import torch
 from torch import nn
 
 from contrastalign.data.collate import Batch
-from contrastalign.models.view_transforms.lss import LSSTransform, project_points
+from contrastalign.models.camera.lss import LSSTransform, project_points
 
 __all__ = ["DepthLSSTransform", "sparse_depth_image", "image_pixel_index", "dtransform_strides"]
 

@@ -8,7 +8,7 @@ mean/std inside the module, so pretrained weights see what they were trained on.
 submodule, not the neck) with ``torch.load(PATH, weights_only=True)``. A checkpoint holding the
 weights under a ``state_dict`` or ``model`` key is unwrapped. For Swin-T, torchvision's
 ``swin_t`` names load as they are and mmdetection's (BEVFusion's nuImages backbone, also inside
-a detector checkpoint) are converted (``models/backbone_weights.py``); keys the trunk does not
+a detector checkpoint) are converted (``models/camera/backbone_weights.py``); keys the trunk does not
 use are named in a warning. Shape mismatches always fail; missing and unexpected keys fail
 unless ``strict=False``, which warns and lists them.
 """
@@ -21,9 +21,9 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from contrastalign.models.backbone_weights import adapt_pretrained
-from contrastalign.models.image_backbones import build_backbone
-from contrastalign.models.necks import GeneralizedLSSFPN
+from contrastalign.models.camera.backbone_weights import adapt_pretrained
+from contrastalign.models.camera.backbones import build_backbone
+from contrastalign.models.camera.neck import GeneralizedLSSFPN
 
 __all__ = ["ImageEncoder", "PretrainedWeightsError", "load_pretrained"]
 

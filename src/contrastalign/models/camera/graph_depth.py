@@ -42,13 +42,13 @@ import torch
 from torch import nn
 
 from contrastalign.data.collate import Batch
-from contrastalign.models.view_transforms.depth_lss import (
+from contrastalign.models.camera.depth_lss import (
     DepthLSSTransform,
     _conv_bn_relu,
     dtransform_strides,
     image_pixel_index,
 )
-from contrastalign.models.view_transforms.lss import project_points
+from contrastalign.models.camera.lss import project_points
 
 __all__ = [
     "GraphDepthLSSTransform",

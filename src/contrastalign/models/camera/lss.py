@@ -25,15 +25,15 @@ from torch import nn
 
 from contrastalign.data.collate import Batch
 from contrastalign.geometry.grid import BEVGrid
-from contrastalign.models.types import ViewTransformOutput
-from contrastalign.models.view_transforms.bev_pool import (
+from contrastalign.models.camera.bev_pool import (
     POOL_IMPLS,
     PlanCache,
     PoolIndex,
     SplatPlan,
     metric_to_coords,
 )
-from contrastalign.models.view_transforms.depth_loss import depth_bce_loss, depth_targets
+from contrastalign.models.camera.depth_loss import depth_bce_loss, depth_targets
+from contrastalign.models.types import ViewTransformOutput
 
 __all__ = [
     "LSSTransform",

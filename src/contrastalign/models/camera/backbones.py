@@ -13,7 +13,7 @@ pixel). Sizes round up: a level of stride s is (ceil(H / s), ceil(W / s)).
   (2, 2, 6, 2), heads (3, 6, 12, 24), window 7, relative position bias, shifted windows with
   the attention mask, patch merging; a LayerNorm on each output level that is used (the
   encoder calls ``select_outputs``); levels at strides 4..32. Parameter names follow
-  torchvision's ``swin_t``; ``models/backbone_weights.py`` converts mmdetection's (BEVFusion's
+  torchvision's ``swin_t``; ``models/camera/backbone_weights.py`` converts mmdetection's (BEVFusion's
   nuImages-pretrained backbone), and ``backbone.pretrained`` loads either.
   Feature maps not divisible by the window are padded, and the padded tokens are masked out
   of attention (the reference implementation lets real tokens attend to the zero padding).
@@ -415,7 +415,7 @@ class SwinTransformer(nn.Module):
     ``features.1, 3, 5, 7`` the stages, ``features.2, 4, 6`` the patch mergings, ``norm`` the last
     stage's LayerNorm), so a torchvision state dict loads; the other levels' output LayerNorms,
     which torchvision has not, are ``norm0 .. norm2`` (mmdetection's names).
-    ``models/backbone_weights.py`` converts mmdetection's Swin naming (BEVFusion's nuImages
+    ``models/camera/backbone_weights.py`` converts mmdetection's Swin naming (BEVFusion's nuImages
     backbone) to these names.
 
     forward: (N, 3, H, W) -> one (N, embed_dim 2^i, ceil(H / (patch 2^i)), ...) map per stage,
