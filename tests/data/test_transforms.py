@@ -9,7 +9,7 @@ from factories import make_sample, project_lidar
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from contrastalign.config.augment import AugmentConfig
+from contrastalign.config.data import AugmentConfig
 from contrastalign.data.transforms import (
     ImageAugParams,
     LidarAugParams,

@@ -114,7 +114,7 @@ def small_graph_lss(**kw) -> GraphDepthLSSTransform:
         xbound=(-24.0, 24.0, 0.75),
         ybound=(-24.0, 24.0, 0.75),
         dbound=(1.0, 31.0, 1.0),
-        k=4,
+        num_neighbours=4,
     )
     args.update(kw)
     return GraphDepthLSSTransform(**args)
@@ -197,7 +197,7 @@ def test_depth_inputs_match_loop_reference(seed, augment, k):
     pts = np.concatenate([pts, pts[:60] * 1.7, pts[60:80]], 0)  # same ray (pixel), and exact duplicates
     b = rig_batch(pts, augment=augment, seed=seed)
     b.points_mask[0, rng.random(b.points_mask.shape[1]) < 0.1] = False
-    got = small_graph_lss(k=k).depth_inputs(b, (H_IMG, W_IMG))
+    got = small_graph_lss(num_neighbours=k).depth_inputs(b, (H_IMG, W_IMG))
     uv, depth, in_front = project_points(
         b.points[..., :3], b.intrinsics, b.cam2lidar, b.post_rot, b.post_trans, b.lidar_aug
     )
@@ -226,7 +226,7 @@ def test_depth_image_hand_case():
     )
     b = rig_batch(pts, focal=100.0)
     b.points_mask[0, 6] = False
-    img = small_graph_lss(k=4).depth_inputs(b, (H_IMG, W_IMG))[0]
+    img = small_graph_lss(num_neighbours=4).depth_inputs(b, (H_IMG, W_IMG))[0]
     # Image distances: P0-P3 0.25, P0-P1 3.3, P1-P3 3.55, P2-P3 6.35, P0-P2 6.6, P1-P2 9.9.
     # Each pixel: own depth, then the neighbours' depths nearest first; only 3 others exist, so slot 4 is 0.
     expect = {(48, 80): [10, 20, 10, 10, 0], (48, 83): [10, 10, 20, 10, 0], (48, 73): [10, 20, 10, 10, 0]}
@@ -237,7 +237,7 @@ def test_depth_image_hand_case():
 
 
 def test_empty_cloud_and_points_off_the_images_give_zero_inputs():
-    vt = small_graph_lss(k=3)
+    vt = small_graph_lss(num_neighbours=3)
     assert not vt.depth_inputs(rig_batch(np.zeros((0, 3))), (H_IMG, W_IMG)).any()
     # Straight up and straight down: in front of no camera's image.
     up = rig_batch(np.array([[0.0, 0.0, 30.0], [0.1, 0.0, -30.0], [0.0, 0.0, 0.0]]))
@@ -261,7 +261,7 @@ def test_neighbour_depth_image_on_plain_tensors():
 
 # ---------------------------------------------------------------- dual depth encoding
 def test_dual_encoding_layout_matches_graphbev():
-    vt = small_graph_lss(k=8)
+    vt = small_graph_lss(num_neighbours=8)
     enc = vt.dtransform
     shape = lambda seq: [  # noqa: E731
         (c.in_channels, c.out_channels, c.kernel_size[0], c.stride[0])
@@ -277,7 +277,7 @@ def test_dual_encoding_layout_matches_graphbev():
 
 def test_neighbour_channels_reach_the_depth_net():
     """The released code dropped the neighbours ([:, :1]); here changing only them changes the output."""
-    vt = small_graph_lss(k=4).eval()
+    vt = small_graph_lss(num_neighbours=4).eval()
     d = torch.zeros(6, 5, H_IMG, W_IMG)
     d[:, 0, 40, 50] = 10.0
     d2 = d.clone()
@@ -287,7 +287,7 @@ def test_neighbour_channels_reach_the_depth_net():
 
 
 def test_forward_shapes_and_depth_loss():
-    vt = small_graph_lss(k=4, depth_loss_weight=1.0).train()
+    vt = small_graph_lss(num_neighbours=4, depth_loss_weight=1.0).train()
     b = rig_batch(random_points(np.random.default_rng(0), 2000), augment=True)
     out = vt(torch.randn(1, 6, 16, 12, 20), b)
     assert out.bev.shape == (1, 8, 64, 64) and out.depth.shape == (1, 6, 30, 12, 20)
@@ -305,8 +305,9 @@ def test_other_feature_strides(stride):
 
 
 def test_bad_arguments_fail_clearly():
-    with pytest.raises(ValueError, match="view_transform.k"):
-        small_graph_lss(k=0)
+    with pytest.raises(ValueError, match="view_transform.num_neighbours"):
+        small_graph_lss(num_neighbours=0)
     with pytest.raises(ValueError, match="knn_backend"):
         small_graph_lss(knn_backend="ball")
-    assert GraphDepthLSSTransform.KNOBS == ("k",)
+    # The neighbour count is not the top-level knob k (ContrastAlign's K): no knob is read.
+    assert getattr(GraphDepthLSSTransform, "KNOBS", ()) == ()

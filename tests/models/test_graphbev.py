@@ -199,7 +199,7 @@ def small_pair(k: int = 3, **fusion_kw):
         xbound=(-24.0, 24.0, 1.5),
         ybound=(-24.0, 24.0, 1.5),
         dbound=(1.0, 31.0, 1.0),
-        k=k,
+        num_neighbours=k,
         depth_loss_weight=1.0,
     )
     fusion = GraphBEVFusion(
@@ -272,9 +272,14 @@ def test_fusion_graphbev_selects_graph_lss_and_user_overrides_win():
     cfg = compose_config(["fusion=graphbev"])
     assert cfg.fusion._target_.endswith("GraphBEVFusion") and cfg.fusion.global_align is True
     assert cfg.view_transform._target_.endswith("GraphDepthLSSTransform")
-    assert cfg.view_transform.k == cfg.k == 8
+    # GraphBEV's neighbour count is its own key; the top-level k is ContrastAlign's K (Table 8).
+    assert cfg.view_transform.num_neighbours == 8 and "k" not in cfg.view_transform
     assert cfg.view_transform.out_channels == 32 and cfg.fusion.out_channels == 64  # the demo preset's sizes
-    assert compose_config(["fusion=graphbev", "k=4"]).view_transform.k == 4
+    assert (
+        compose_config(["fusion=graphbev", "view_transform.num_neighbours=4"]).view_transform.num_neighbours
+        == 4
+    )
+    assert compose_config(["fusion=graphbev", "k=4"]).view_transform.num_neighbours == 8
     # LocalAlign off, or any other view transform, from the command line.
     assert compose_config(["fusion=graphbev", "view_transform=lss"]).view_transform._target_.endswith(
         ".LSSTransform"
@@ -288,13 +293,13 @@ def test_graphbev_knobs():
     from contrastalign.engine.run import check_knobs, fusion_knobs
 
     cfg = compose_config(["fusion=graphbev"])
-    assert fusion_knobs(cfg) == ("k",)
+    # k is ContrastAlign's K alone; GraphBEV's neighbour count is view_transform.num_neighbours.
+    assert fusion_knobs(cfg) == ()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        assert check_knobs(cfg, ["k=4"]) == []
+        assert len(check_knobs(cfg, ["k=4"])) == 1
         assert len(check_knobs(cfg, ["tau=0.2"])) == 1
-        # LocalAlign off: nothing reads k any more, so k=... is refused with a warning.
-        assert len(check_knobs(compose_config(["fusion=graphbev", "view_transform=depth_lss"]), ["k=4"])) == 1
+        assert check_knobs(cfg, ["view_transform.num_neighbours=4"]) == []
 
 
 def test_builds_at_the_nuscenes_preset():

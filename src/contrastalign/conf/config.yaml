@@ -21,12 +21,8 @@ defaults:
   - override hydra/job_logging: contrastalign
   - _self_
 
-# ContrastAlign knobs (the fusion configs interpolate them; a fusion that ignores one warns).
-tau: 0.1          # Eq. 7, BEV IoU threshold for positives; Table 7's best
-k: 8              # Eq. 9, K nearest camera instances; Table 8's best
-temperature: 0.1  # InfoNCE temperature
-seed: 0
-device: auto
+# The top-level knobs tau, k and temperature (ContrastAlign's; config/schema.py), seed and device
+# keep their schema defaults; a fusion that ignores a knob warns when it is set.
 
 hydra:
   run:

@@ -2,11 +2,11 @@
 
 OmegaConf checks types and keys but not values, so ``k=-1`` or ``tau=2`` would train to the
 end without a word. ``check_ranges(cfg)`` walks a composed config; every node typed by a schema
-dataclass (``config/*.py``) is checked against ``RANGES`` of its class (and its bases), and any
+dataclass (``config/*.py``, most generated from the constructors by ``config/builds.py``) is checked against ``RANGES`` of its class (and its bases), and any
 value outside its range fails with one line per key, naming the dotted key, the value, the range
 and what the field means. ``compose_config`` and ``contrastalign-train`` call it after composition.
 
-A field that takes an interpolation (``fusion.k: ${k}``) is checked where the value is written
+A field that takes an interpolation (``fusion.k: ${k}`` in a YAML) is checked where the value is written
 (the knob ``k``). ``None`` (an optional field left unset) and ``???`` are skipped. For list fields,
 a range applies to every element. ``NO_RANGE`` names the numeric fields that have none;
 ``tests/config/test_ranges.py`` checks that every int and float field of every schema is in one
@@ -20,34 +20,25 @@ from dataclasses import dataclass
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
-from contrastalign.config.augment import AugmentConfig
-from contrastalign.config.camera import (
-    BackboneConfig,
-    DepthLSSConfig,
-    LSSConfig,
-    SwinTBackboneConfig,
-    TinyBackboneConfig,
-)
-from contrastalign.config.data import SyntheticDataConfig
-from contrastalign.config.engine import EvalConfig, LoggerConfig, TrainerConfig
+from contrastalign.config.backbone import BackboneConfig, SwinTBackboneConfig, TinyBackboneConfig
+from contrastalign.config.data import AugmentConfig, NuScenesDataConfig, SyntheticDataConfig
+from contrastalign.config.eval import EvalConfig
 from contrastalign.config.fusion import (
     CameraOnlyFusionConfig,
     ConcatFusionConfig,
     ContrastAlignFusionConfig,
     ContrastAlignLocalFusionConfig,
+    GraphBEVFusionConfig,
     InstancesOnlyFusionConfig,
     LidarOnlyFusionConfig,
 )
-from contrastalign.config.graphbev import GraphBEVFusionConfig, GraphLSSConfig
-from contrastalign.config.lidar_head import (
-    BEVDecoderConfig,
-    CenterPointHeadConfig,
-    PillarsConfig,
-    TransFusionHeadConfig,
-)
+from contrastalign.config.head import BEVDecoderConfig, CenterPointHeadConfig, TransFusionHeadConfig
+from contrastalign.config.lidar import PillarsConfig
+from contrastalign.config.logger import LoggerConfig
 from contrastalign.config.noise import NoiseConfig
-from contrastalign.config.nuscenes import NuScenesDataConfig
 from contrastalign.config.schema import Config, ImageConfig
+from contrastalign.config.trainer import TrainerConfig
+from contrastalign.config.view_transform import DepthLSSConfig, GraphLSSConfig, LSSConfig
 from contrastalign.config.world import ClassSpec, WorldConfig
 
 __all__ = ["Range", "RANGES", "NO_RANGE", "check_ranges", "range_problems"]
@@ -174,7 +165,7 @@ RANGES: dict[type, dict[str, Range]] = {
         "depthnet_channels": CHANNELS,
     },
     GraphLSSConfig: {
-        "k": at_least(1, "the number of projected LiDAR neighbours"),
+        "num_neighbours": at_least(1, "the number of projected LiDAR neighbours"),
         "dtransform_channels": CHANNELS,
         "depthnet_channels": CHANNELS,
     },

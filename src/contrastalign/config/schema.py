@@ -18,24 +18,26 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
-from contrastalign.config.engine import EvalConfig
+from contrastalign.config.builds import default_of
+from contrastalign.config.eval import EvalConfig
+from contrastalign.models.camera.lss import LSSTransform
+from contrastalign.models.fusion.contrastalign import ContrastAlignFusion
 
 __all__ = ["Config", "GridConfig", "ImageConfig", "register_configs"]
 
 
 @dataclass
 class GridConfig:
-    """The shared BEV grid and LSS depth bins; every module interpolates these.
+    """The shared BEV grid and LSS depth bins; every part interpolates these.
 
-    BEVFusion nuScenes values: xbound/ybound [-54, 54, 0.3] (camera BEV, downsampled 2x to
-    180 x 180 at 0.6 m), zbound [-10, 10, 20], dbound [1, 60, 0.5] (D = 118).
+    The defaults are ``LSSTransform``'s (BEVFusion's nuScenes values, with their sources there).
     ``xbound``/``ybound`` here are the *output* BEV grid (after any downsampling).
     """
 
-    xbound: list[float] = field(default_factory=lambda: [-54.0, 54.0, 0.6])
-    ybound: list[float] = field(default_factory=lambda: [-54.0, 54.0, 0.6])
-    zbound: list[float] = field(default_factory=lambda: [-10.0, 10.0, 20.0])
-    dbound: list[float] = field(default_factory=lambda: [1.0, 60.0, 0.5])
+    xbound: list[float] = field(default_factory=lambda: default_of(LSSTransform, "xbound"))
+    ybound: list[float] = field(default_factory=lambda: default_of(LSSTransform, "ybound"))
+    zbound: list[float] = field(default_factory=lambda: default_of(LSSTransform, "zbound"))
+    dbound: list[float] = field(default_factory=lambda: default_of(LSSTransform, "dbound"))
     # Point-cloud range for voxelisation: [x_min, y_min, z_min, x_max, y_max, z_max].
     point_cloud_range: list[float] = field(default_factory=lambda: [-54.0, -54.0, -5.0, 54.0, 54.0, 3.0])
 
@@ -63,10 +65,11 @@ class Config:
     grid: GridConfig = field(default_factory=GridConfig)
     image: ImageConfig = field(default_factory=ImageConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
-    # ContrastAlign knobs, interpolated by the fusion configs.
-    tau: float = 0.1  # Eq. 7: BEV IoU threshold for positive pairs; Table 7's best (Alg. 1 says 0.2)
-    k: int = 8  # Eq. 9: K nearest camera instances (negatives / retrieval candidates); Table 8's best
-    temperature: float = 0.1  # InfoNCE temperature (the paper's Eq. 1 symbol, value not given)
+    # ContrastAlign's knobs (Eq. 7's tau, Eq. 9's K, the InfoNCE temperature): the fusion YAMLs
+    # interpolate them; their defaults and sources are ContrastAlignFusion's.
+    tau: float = default_of(ContrastAlignFusion, "tau")
+    k: int = default_of(ContrastAlignFusion, "k")
+    temperature: float = default_of(ContrastAlignFusion, "temperature")
     seed: int = 0
     device: str = "auto"
 

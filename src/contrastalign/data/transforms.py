@@ -183,7 +183,7 @@ class SampleTransform:
     Args:
         final_hw: the model input image size (H, W).
         train: draw random augmentations; otherwise apply the deterministic test transform.
-        augment: an ``AugmentConfig``-shaped object (``config/augment.py``); None = no aug.
+        augment: an ``AugmentConfig``-shaped object (``config/data.py``); None = no aug.
     """
 
     def __init__(self, final_hw: tuple[int, int], train: bool, augment=None):

@@ -5,3 +5,6 @@
 defaults:
   - synthetic_schema
   - _self_
+
+image_height: ${image.height}  # rendered / loaded image size = the model input size
+image_width: ${image.width}

@@ -2,4 +2,3 @@
 defaults:
   - clean_schema
   - _self_
-kind: clean

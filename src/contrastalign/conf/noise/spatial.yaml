@@ -4,5 +4,4 @@ defaults:
   - spatial_schema
   - _self_
 kind: spatial
-preset: dong2023
 severity: 3

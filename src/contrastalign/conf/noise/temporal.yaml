@@ -5,4 +5,3 @@ defaults:
   - _self_
 kind: temporal
 severity: 3
-modality: camera

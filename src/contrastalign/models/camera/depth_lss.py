@@ -17,6 +17,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from contrastalign.config.choices import BevPool
 from contrastalign.data.collate import Batch
 from contrastalign.models.camera.lss import LSSTransform, project_points
 
@@ -113,7 +114,7 @@ class DepthLSSTransform(LSSTransform):
         zbound: Sequence[float] = (-10.0, 10.0, 20.0),
         dbound: Sequence[float] = (1.0, 60.0, 0.5),
         downsample: int = 1,
-        bev_pool: str = "fast",
+        bev_pool: BevPool = BevPool.fast,
         depth_loss_weight: float = 0.0,
         depth_in_channels: int = 1,
         dtransform_channels: Sequence[int] = (8, 32, 64),

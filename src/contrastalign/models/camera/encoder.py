@@ -21,6 +21,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from contrastalign.config.choices import Arch
 from contrastalign.models.camera.backbone_weights import adapt_pretrained
 from contrastalign.models.camera.backbones import build_backbone
 from contrastalign.models.camera.neck import GeneralizedLSSFPN
@@ -119,7 +120,7 @@ class ImageEncoder(nn.Module):
 
     def __init__(
         self,
-        arch: str,
+        arch: Arch,
         out_channels: int = 256,
         stride: int = 8,
         pretrained: str | None = None,

@@ -41,6 +41,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from contrastalign.config.choices import BevPool, KnnBackend
 from contrastalign.data.collate import Batch
 from contrastalign.models.camera.depth_lss import (
     DepthLSSTransform,
@@ -262,14 +263,13 @@ class GraphDepthLSSTransform(DepthLSSTransform):
     """GraphBEV LocalAlign. Input and output as ``LSSTransform``; see the module docstring.
 
     Args (beyond ``LSSTransform``'s):
-        k: K nearest projected neighbours (the top-level knob ``k``; GraphBEV's config: 8).
+        num_neighbours: K nearest projected LiDAR neighbours of each point in the image plane
+            (GraphBEV's released bevfusion_graph config: K_graph = 8). Not ContrastAlign's ``k``.
         dtransform_channels: (c1, c2, c3): each 1x1 branch -> c1, strided convs -> c2 -> c3
             (GraphBEV: 8 per branch, 32, 64).
         depthnet_channels: width of ``depthnet``'s 3x3 convs; None = ``in_channels``.
         knn_backend: ``auto`` | ``kdtree`` | ``brute`` (identical neighbours; speed only).
     """
-
-    KNOBS = ("k",)
 
     def __init__(
         self,
@@ -282,16 +282,17 @@ class GraphDepthLSSTransform(DepthLSSTransform):
         zbound: Sequence[float] = (-10.0, 10.0, 20.0),
         dbound: Sequence[float] = (1.0, 60.0, 0.5),
         downsample: int = 1,
-        bev_pool: str = "fast",
+        bev_pool: BevPool = BevPool.fast,
         depth_loss_weight: float = 0.0,
-        k: int = 8,
+        num_neighbours: int = 8,
         dtransform_channels: Sequence[int] = (8, 32, 64),
         depthnet_channels: int | None = None,
-        knn_backend: str = "auto",
+        knn_backend: KnnBackend = KnnBackend.auto,
     ) -> None:
+        k = num_neighbours
         if isinstance(k, bool) or int(k) != k or int(k) < 1:
             raise ValueError(
-                f"view_transform.k (the top-level knob k) must be an integer >= 1 for graph_lss, got {k!r}; "
+                f"view_transform.num_neighbours must be an integer >= 1 for graph_lss, got {k!r}; "
                 "for no neighbours use view_transform=depth_lss"
             )
         if knn_backend not in KNN_BACKENDS:

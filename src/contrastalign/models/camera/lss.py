@@ -23,6 +23,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from contrastalign.config.choices import BevPool
 from contrastalign.data.collate import Batch
 from contrastalign.geometry.grid import BEVGrid
 from contrastalign.models.camera.bev_pool import (
@@ -218,7 +219,7 @@ class LSSTransform(nn.Module):
         zbound: Sequence[float] = (-10.0, 10.0, 20.0),
         dbound: Sequence[float] = (1.0, 60.0, 0.5),
         downsample: int = 1,
-        bev_pool: str = "fast",
+        bev_pool: BevPool = BevPool.fast,
         depth_loss_weight: float = 0.0,
     ) -> None:
         super().__init__()

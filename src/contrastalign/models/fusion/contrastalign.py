@@ -52,6 +52,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from contrastalign.config.choices import InstanceConv, LossForm, Oracle
 from contrastalign.geometry.grid import BEVGrid
 from contrastalign.geometry.iou import rotated_iou_bev
 from contrastalign.models.fusion.concat import ConvFuser, Fusion, check_dropout, drop_camera
@@ -244,7 +245,7 @@ class _InstanceBase(Fusion):
         splat_sigma_scale: float,
         splat_radius_cells: int,
         proposal_stride: int = 1,
-        instance_conv: str = "sparse",
+        instance_conv: InstanceConv = InstanceConv.sparse,
         camera_dropout: float = 0.0,
     ):
         super().__init__()
@@ -321,9 +322,12 @@ class ContrastAlignFusion(_InstanceBase):
     """``fusion=contrastalign``: L-/C-Instance + InstanceFusion + ConvFuser.
 
     Args (defaults in conf/fusion/contrastalign.yaml, with their sources):
-        tau: IoU threshold for positives (Eq. 7; Table 7's best 0.1).
-        k: nearest camera instances (negatives, Eq. 9, and retrieval candidates; Table 8's best 8).
-        temperature: InfoNCE temperature.
+        tau: BEV IoU threshold for positives (Eq. 7; Table 7's best 0.1, Algorithm 1 prints 0.2).
+            The top-level knob ``tau`` (``conf/fusion/contrastalign.yaml`` interpolates it).
+        k: nearest camera instances (negatives, Eq. 9, and retrieval candidates; Table 8's best
+            8). The top-level knob ``k``.
+        temperature: InfoNCE temperature (Eq. 1's symbol; the paper gives no value). The
+            top-level knob ``temperature``.
         loss_weight: weight of the contrastive loss (the official code's commented-out 0.1).
         loss_form: ``infonce`` | ``eq10``.
         match_threshold: minimum cosine similarity for a retrieval match.
@@ -348,7 +352,7 @@ class ContrastAlignFusion(_InstanceBase):
         k: int = 8,
         temperature: float = 0.1,
         loss_weight: float = 0.1,
-        loss_form: str = "infonce",
+        loss_form: LossForm = LossForm.infonce,
         match_threshold: float = 0.3,
         num_proposals: int = 200,
         peak_kernel: int = 5,
@@ -363,8 +367,8 @@ class ContrastAlignFusion(_InstanceBase):
         splat_sigma_scale: float = 0.5,
         splat_radius_cells: int = 4,
         viz_score_threshold: float = 0.1,
-        instance_conv: str = "sparse",
-        oracle: str = "none",
+        instance_conv: InstanceConv = InstanceConv.sparse,
+        oracle: Oracle = Oracle.none,
         oracle_radius: float = 2.0,
         camera_dropout: float = 0.0,
     ):
@@ -627,7 +631,7 @@ class InstancesOnlyFusion(_InstanceBase):
         instance_loss_weight: float = 1.0,
         splat_sigma_scale: float = 0.5,
         splat_radius_cells: int = 4,
-        instance_conv: str = "sparse",
+        instance_conv: InstanceConv = InstanceConv.sparse,
         camera_dropout: float = 0.0,
     ):
         super().__init__(

@@ -41,6 +41,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from contrastalign.config.choices import InstanceConv, Oracle
 from contrastalign.models.fusion.concat import ConvFuser
 from contrastalign.models.fusion.contrastalign import ORACLE, _graph_anchor, _InstanceBase
 from contrastalign.models.fusion.instances import (
@@ -160,8 +161,8 @@ class ContrastAlignLocalFusion(_InstanceBase):
         splat_sigma_scale: float = 0.5,
         splat_radius_cells: int = 4,
         viz_score_threshold: float = 0.1,
-        instance_conv: str = "sparse",
-        oracle: str = "none",
+        instance_conv: InstanceConv = InstanceConv.sparse,
+        oracle: Oracle = Oracle.none,
         camera_dropout: float = 0.0,
     ):
         super().__init__(

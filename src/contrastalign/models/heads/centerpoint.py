@@ -18,6 +18,7 @@ from collections.abc import Mapping, Sequence
 import torch
 from torch import Tensor, nn
 
+from contrastalign.config.choices import RadiusRule
 from contrastalign.data.collate import Batch
 from contrastalign.geometry.grid import BEVGrid
 from contrastalign.models.heads.bev_decoder import build_bev_decoder
@@ -75,7 +76,7 @@ class CenterPointHead(nn.Module):
         max_boxes: int = 500,
         gaussian_overlap: float = 0.1,
         min_radius: int = 2,
-        radius_rule: str = "centerpoint",
+        radius_rule: RadiusRule = RadiusRule.centerpoint,
         code_weights: Sequence[float] = (1.0,) * 8 + (0.2, 0.2),
         heatmap_alpha: float = 2.0,
         heatmap_gamma: float = 4.0,

@@ -25,6 +25,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from contrastalign.classes import CLASS_TO_ID
+from contrastalign.config.choices import RadiusRule
 from contrastalign.data.collate import Batch
 from contrastalign.geometry.grid import BEVGrid
 from contrastalign.models.heads.assign import assign
@@ -166,7 +167,7 @@ class TransFusionHead(nn.Module):
         heatmap_gamma: float = 4.0,
         gaussian_overlap: float = 0.1,
         min_radius: int = 2,
-        radius_rule: str = "centerpoint",
+        radius_rule: RadiusRule = RadiusRule.centerpoint,
         code_weights: Sequence[float] = (1.0,) * 8 + (0.2, 0.2),
         loss_heatmap_weight: float = 1.0,
         loss_cls_weight: float = 1.0,

@@ -1,8 +1,8 @@
-"""Schemas of the ``trainer/`` and ``logger/`` groups, and the top-level ``eval`` node."""
+"""Schema of the ``trainer/`` group: the optimisation, the run's threads, checkpoints and starts."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from hydra.core.config_store import ConfigStore
 
@@ -53,35 +53,5 @@ class TrainerConfig:
     progress: bool = True
 
 
-@dataclass
-class LoggerConfig:
-    tensorboard: bool = True
-    rerun: bool = True
-    # Evaluation frames written to the recording (points, images, boxes, BEV maps, instances).
-    rerun_frames: int = 4
-    # Every this many training steps (and at step 1), the batch's first sample as the model saw
-    # it: BEV maps to both loggers, instances and matches to rerun's step timeline; 0 = off.
-    viz_every: int = 0
-
-
-@dataclass
-class EvalConfig:
-    """The final evaluation after training (and ``contrastalign-eval``): one metrics entry per
-    noise setting (grammar in data/misalign.py:parse_noise)."""
-
-    noise: list[str] = field(default_factory=lambda: ["clean", "spatial:dong2023:3", "temporal:3"])
-    batch_size: int = 2
-    num_workers: int = 1
-    max_samples: int | None = None
-    # Evaluate samples [first_sample, first_sample + max_samples) of the split. With a larger
-    # data.num_val, e.g. num_val=240 first_sample=120, a held-apart slice of the same world for
-    # tuning inference knobs (the first num_val samples do not change with num_val).
-    first_sample: int = 0
-    seed: int = 0  # seed of the noise draws (the same for every model)
-    breakdown: bool = True
-
-
 def register(cs: ConfigStore) -> None:
     cs.store(group="trainer", name="default_schema", node=TrainerConfig)
-    cs.store(group="logger", name="default_schema", node=LoggerConfig)
-    cs.store(group="logger", name="none_schema", node=LoggerConfig)
