@@ -363,7 +363,7 @@ def _final_metrics(metrics: dict) -> dict:
     return final
 
 
-@hydra.main(version_base="1.3", config_path="../conf", config_name="config")
+@hydra.main(version_base="1.3", config_path="pkg://contrastalign.conf", config_name="config")
 def _hydra_main(cfg: DictConfig) -> float | None:
     from contrastalign.engine.checkpoint import CheckpointError
 

@@ -321,16 +321,22 @@ class _InstanceBase(Fusion):
 class ContrastAlignFusion(_InstanceBase):
     """``fusion=contrastalign``: L-/C-Instance + InstanceFusion + ConvFuser.
 
-    Args (defaults in conf/fusion/contrastalign.yaml, with their sources):
+    Args (these defaults are the config's: ``config/fusion.py`` generates its schema from them):
         tau: BEV IoU threshold for positives (Eq. 7; Table 7's best 0.1, Algorithm 1 prints 0.2).
             The top-level knob ``tau`` (``conf/fusion/contrastalign.yaml`` interpolates it).
         k: nearest camera instances (negatives, Eq. 9, and retrieval candidates; Table 8's best
             8). The top-level knob ``k``.
         temperature: InfoNCE temperature (Eq. 1's symbol; the paper gives no value). The
             top-level knob ``temperature``.
-        loss_weight: weight of the contrastive loss (the official code's commented-out 0.1).
-        loss_form: ``infonce`` | ``eq10``.
+        loss_weight: weight of the contrastive loss (the official code's commented-out 0.1; the
+            paper gives none).
+        loss_form: ``infonce`` (positive + K negatives in the denominator) | ``eq10`` (the
+            paper's Eq. 10 as printed).
         match_threshold: minimum cosine similarity for a retrieval match.
+        num_proposals: top-N proposals per head (not given in the paper; TransFusion's 200 queries).
+        peak_kernel: the "stacked max pool" peak selection: two 3x3 pools = one 5x5 (no NMS).
+        instance_channels: channels of the aligned-instance BEV (+1 similarity channel).
+        splat_sigma_scale: the Gaussian footprint's std as a share of the half-length / half-width.
         embed_dim, embed_hidden: the contrastive space and the RoI MLPs' width.
         gt_rois: add GT boxes to both proposal sets in training (loss only); camera GT RoIs are
             jittered by ``gt_roi_jitter`` (centre std m, log-size std, yaw std rad).

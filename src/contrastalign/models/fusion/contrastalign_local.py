@@ -107,11 +107,11 @@ def identity_targets(
 
 
 class ContrastAlignLocalFusion(_InstanceBase):
-    """``fusion=contrastalign_local`` (module docstring; defaults in conf/fusion/contrastalign_local.yaml).
+    """``fusion=contrastalign_local`` (module docstring; these defaults are the config's, ``config/fusion.py``).
 
     Args:
         temperature: InfoNCE and attention temperature (the top-level knob).
-        loss_weight: weight of ``loss_align``.
+        loss_weight: weight of ``loss_align`` (as ``fusion=contrastalign``'s: the official code's 0.1).
         search_radius: R, the offsets' reach in metres (chosen from the displacement that
             ``graphbev_code`` produces, ``docs/methods.md``); offset_step: the grid's pitch (m).
         score_threshold: LiDAR proposals scoring below it are not aligned (and write nothing).
