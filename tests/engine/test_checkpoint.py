@@ -15,9 +15,6 @@ from ca_run_helpers import TINY
 from contrastalign.config.compose import compose_config
 from contrastalign.engine.checkpoint import (
     CheckpointError,
-    init_camera_from,
-    init_fuser_from_lidar,
-    init_model_from,
     load_checkpoint,
     load_model_state,
     rng_state,
@@ -25,6 +22,7 @@ from contrastalign.engine.checkpoint import (
     set_rng_state,
 )
 from contrastalign.models.detector import build_detector
+from contrastalign.models.init import init_camera_from, init_fuser_from_lidar, init_model_from
 
 
 def _state(value: float) -> dict:

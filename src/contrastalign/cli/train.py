@@ -84,14 +84,14 @@ def train(
     from contrastalign.data.dataset import build_dataset
     from contrastalign.data.misalign import parse_noise
     from contrastalign.engine import distributed as du
-    from contrastalign.engine.checkpoint import (
-        CAMERA_BRANCH,
-        FUSER_CONV,
+    from contrastalign.engine.checkpoint import load_checkpoint
+    from contrastalign.models.init import (
         INIT_FUSER,
+        camera_branch,
+        fuser_conv_key,
         init_camera_from,
         init_fuser_from_lidar,
         init_model_from,
-        load_checkpoint,
     )
     from contrastalign.engine.hooks import CheckpointHook, EvalHook, LoggingHook, ProgressHook, TrainVizHook
     from contrastalign.engine.levers import apply_channels_last, apply_compile, resolve_autocast
@@ -202,7 +202,7 @@ def train(
                 start, stop = init_fuser_from_lidar(model, init_state, str(cfg.trainer.init_from))
                 if info.is_main:
                     echo(
-                        f"trainer.init_fuser=lidar: {FUSER_CONV} takes the LiDAR-only conv in its input channels "
+                        f"trainer.init_fuser=lidar: {fuser_conv_key(model)} takes the LiDAR-only conv in its input channels "
                         f"[{start}, {stop}), zeros elsewhere: the model starts as the LiDAR-only one"
                     )
             del init_state
@@ -212,7 +212,7 @@ def train(
             if info.is_main:
                 echo(
                     f"trainer.init_camera_from={cfg.trainer.init_camera_from}: {len(loaded)} tensors of the camera "
-                    f"branch ({', '.join(CAMERA_BRANCH)}) loaded"
+                    f"branch ({', '.join(camera_branch(model))}) loaded"
                 )
         autocast = resolve_autocast(str(cfg.trainer.autocast), info.device)
         if cfg.trainer.channels_last:

@@ -26,6 +26,9 @@ __all__ = ["FusionDetector", "build_detector"]
 
 
 class FusionDetector(nn.Module):
+    # The modules of the camera branch (what ``trainer.init_camera_from`` copies, models/init.py).
+    camera_branch = ("image_encoder", "view_transform")
+
     def __init__(self, image_encoder, view_transform, lidar_encoder, fusion, head):
         super().__init__()
         self.image_encoder = image_encoder

@@ -50,6 +50,13 @@ class Fusion(nn.Module, abc.ABC):
     # (always in evaluation; in training only on the visualisation hook's steps).
     want_viz: bool = True
 
+    @property
+    def fuser_conv(self) -> nn.Conv2d | None:
+        """The first conv of ``fuser`` (ConvFuser: Conv2d -> BN -> ReLU), whose input channels
+        ``lidar_input`` indexes; None for a fusion without a ConvFuser."""
+        fuser = getattr(self, "fuser", None)
+        return fuser[0] if isinstance(fuser, ConvFuser) else None
+
     @abc.abstractmethod
     def forward(self, camera_bev, lidar_bev, batch, targets=None) -> FusionOutput:
         """camera_bev (B, C_cam, H, W) or None; lidar_bev (B, C_lidar, H, W) or None."""
