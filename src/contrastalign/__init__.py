@@ -16,7 +16,7 @@ _LAZY = {
     "load_detector": "contrastalign.api",
     "Detector": "contrastalign.api",
     "Prediction": "contrastalign.api",
-    "score_results": "contrastalign.evaluation.score",
+    "score_results": "contrastalign.engine.score",
     "write_results": "contrastalign.evaluation.nuscenes_results",
 }
 

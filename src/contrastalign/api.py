@@ -90,7 +90,7 @@ class Detector:
     """A trained ``FusionDetector`` in eval mode on ``device``, with the config it runs under.
 
     Calling it on a ``Batch`` (``det(batch) -> (detections, aux)``) is the predictor the
-    evaluation uses (``evaluation.robustness.run_robustness``); ``predict`` is the friendly form.
+    evaluation uses (``engine.evaluate.run_robustness``); ``predict`` is the friendly form.
 
     Attributes: ``model``, ``cfg`` (the composed config), ``device``, ``checkpoint`` (path),
     ``step`` (the training step it was saved at).

@@ -16,9 +16,10 @@ from contrastalign import load_detector
 from contrastalign.classes import CLASSES
 from contrastalign.data.collate import collate
 from contrastalign.data.dataset import build_dataset
+from contrastalign.engine.evaluate import predict_split
+from contrastalign.engine.score import score_results
 from contrastalign.evaluation.nuscenes_results import read_results, write_results
-from contrastalign.evaluation.robustness import evaluate_setting, predict_split
-from contrastalign.evaluation.score import score_results
+from contrastalign.evaluation.robustness import evaluate_setting
 
 
 @pytest.fixture(scope="module")

@@ -12,11 +12,11 @@ from contrastalign.config.compose import ConfigError, compose_config
 
 def test_each_enum_is_what_its_code_accepts():
     from contrastalign.data.misalign import KINDS, SPATIAL_PRESETS, TRAIN_MISALIGN_MODES
-    from contrastalign.models.init import INIT_FUSER
     from contrastalign.engine.run import autocast_dtype
     from contrastalign.models.fusion.contrastalign import INSTANCE_CONV, ORACLE
     from contrastalign.models.heads.targets import RADIUS_RULES
     from contrastalign.models.image_backbones import BACKBONES
+    from contrastalign.models.init import INIT_FUSER
     from contrastalign.models.view_transforms.graph_depth import KNN_BACKENDS
     from contrastalign.models.view_transforms.lss import BEV_POOL_CHOICES
 

@@ -19,7 +19,8 @@ from omegaconf import OmegaConf
 
 from contrastalign.data.dataset import DetectionDataset
 from contrastalign.data.misalign import parse_noise
-from contrastalign.evaluation.robustness import rce, run_robustness, write_metrics
+from contrastalign.engine.evaluate import run_robustness
+from contrastalign.evaluation.robustness import rce, write_metrics
 
 
 class FakeSource:

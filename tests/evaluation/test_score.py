@@ -13,9 +13,9 @@ from nusc_copy import copy_nuscenes
 
 from contrastalign.config.compose import compose_config
 from contrastalign.data.nuscenes import NuScenesSource, official_split_scenes
+from contrastalign.engine.score import score_results
 from contrastalign.evaluation.metrics import MetricInputError, SampleGroundTruth, SamplePredictions, evaluate
 from contrastalign.evaluation.nuscenes_results import results_meta, write_results
-from contrastalign.evaluation.score import score_results
 
 META = results_meta(use_camera=True, use_lidar=True)
 

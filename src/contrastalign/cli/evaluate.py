@@ -255,9 +255,10 @@ def evaluate_checkpoint(
     from contrastalign.api import Detector, detector_config
     from contrastalign.data.misalign import noise_from_config, parse_noise
     from contrastalign.engine import distributed as du
+    from contrastalign.engine.evaluate import run_robustness
     from contrastalign.evaluation.bootstrap import save_tables
     from contrastalign.evaluation.nuscenes_results import write_results
-    from contrastalign.evaluation.robustness import per_sample_path, run_robustness, write_metrics
+    from contrastalign.evaluation.robustness import per_sample_path, write_metrics
     from contrastalign.evaluation.table import format_metrics_table
 
     state, cfg = detector_config(checkpoint, overrides)

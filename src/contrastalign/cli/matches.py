@@ -54,8 +54,8 @@ def match_statistics(
     from contrastalign.data.dataset import build_dataset
     from contrastalign.data.misalign import Corrupt, parse_noise
     from contrastalign.engine.checkpoint import CheckpointError, load_checkpoint, load_model_state
+    from contrastalign.engine.evaluate import predict_split
     from contrastalign.evaluation.matches import sample_match_counts, summarize
-    from contrastalign.evaluation.robustness import predict_split
     from contrastalign.models.detector import build_detector
 
     state = load_checkpoint(checkpoint)

@@ -10,7 +10,7 @@ data config (``data=nuscenes`` unless a ``data=`` override says otherwise; for t
 world, the ``data.*`` and ``image.*`` values the results were made with). The results file must
 cover every sample of the split, as nuscenes-devkit requires. Prints mAP, NDS and the per-class
 AP and TP errors, and writes the ``metrics.json`` schema of an evaluation. The Python function
-is ``contrastalign.evaluation.score.score_results``; ``contrastalign-eval ... results_json=PATH``
+is ``contrastalign.engine.score.score_results``; ``contrastalign-eval ... results_json=PATH``
 writes such a file.
 """
 
@@ -33,8 +33,8 @@ def default_out(results_json: str | Path) -> Path:
 
 def score(results_json: str, overrides: list[str], split: str = "val", out: str | None = None) -> dict:
     """What the command does: compose the data config, score, print, write; returns the metrics."""
+    from contrastalign.engine.score import score_results
     from contrastalign.evaluation.robustness import write_metrics
-    from contrastalign.evaluation.score import score_results
     from contrastalign.evaluation.table import format_class_table, format_metrics_table
 
     keys = [o.split("=", 1)[0].lstrip("+~") for o in overrides]

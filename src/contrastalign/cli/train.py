@@ -85,14 +85,7 @@ def train(
     from contrastalign.data.misalign import parse_noise
     from contrastalign.engine import distributed as du
     from contrastalign.engine.checkpoint import load_checkpoint
-    from contrastalign.models.init import (
-        INIT_FUSER,
-        camera_branch,
-        fuser_conv_key,
-        init_camera_from,
-        init_fuser_from_lidar,
-        init_model_from,
-    )
+    from contrastalign.engine.evaluate import gather_results, predict_split, run_robustness
     from contrastalign.engine.hooks import CheckpointHook, EvalHook, LoggingHook, ProgressHook, TrainVizHook
     from contrastalign.engine.levers import apply_channels_last, apply_compile, resolve_autocast
     from contrastalign.engine.optim import build_optimizer, build_scheduler
@@ -106,16 +99,17 @@ def train(
     )
     from contrastalign.engine.trainer import ResumableSampler, Trainer, check_resumable
     from contrastalign.evaluation.bootstrap import save_tables
-    from contrastalign.evaluation.robustness import (
-        evaluate_setting,
-        gather_results,
-        per_sample_path,
-        predict_split,
-        run_robustness,
-        write_metrics,
-    )
+    from contrastalign.evaluation.robustness import evaluate_setting, per_sample_path, write_metrics
     from contrastalign.evaluation.table import format_metrics_table
     from contrastalign.models.detector import build_detector
+    from contrastalign.models.init import (
+        INIT_FUSER,
+        camera_branch,
+        fuser_conv_key,
+        init_camera_from,
+        init_fuser_from_lidar,
+        init_model_from,
+    )
     from contrastalign.viz.logger import MultiLogger
 
     t_start = time.perf_counter()
