@@ -77,10 +77,11 @@ class Prediction:
 
 def detector_config(checkpoint: str | os.PathLike, overrides: Sequence[str] = ()):
     """``(state, cfg)``: the checkpoint read with ``weights_only=True`` and the config to run it
-    with, composed as ``contrastalign-eval`` composes it (``cli.evaluate.checkpoint_config``: the
-    training overrides plus ``overrides``; model-changing overrides are refused)."""
-    from contrastalign.cli.evaluate import checkpoint_config
+    with, as ``contrastalign-eval`` takes it (``engine.run.checkpoint_config``: the checkpoint's
+    stored config plus ``overrides`` of data, evaluation and inference-only keys; any other
+    override is refused)."""
     from contrastalign.engine.checkpoint import load_checkpoint
+    from contrastalign.engine.run import checkpoint_config
 
     state = load_checkpoint(checkpoint)
     return state, checkpoint_config(state, str(checkpoint), list(overrides))

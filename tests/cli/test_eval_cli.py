@@ -107,7 +107,8 @@ def test_config_error_names_the_key(tiny_run):
 
 def test_checkpoint_config_wins_over_changed_defaults(tmp_path, tiny_run):
     """A checkpoint whose training overrides compose another model today (simulated by dropping
-    the size overrides, as if the defaults had changed) is evaluated as it was trained."""
+    the size overrides, as if the defaults had changed) is evaluated as it was trained: its
+    stored config is the evaluation's config, nothing is recomposed from the overrides."""
     from contrastalign.engine.checkpoint import load_checkpoint, save_checkpoint
 
     run = tiny_run[0]
@@ -118,9 +119,7 @@ def test_checkpoint_config_wins_over_changed_defaults(tmp_path, tiny_run):
     args = [f"checkpoint={ckpt}", *EVAL, "eval.noise=[clean,spatial:dong2023:3]", f"out={out}"]
     r = run_cli("contrastalign-eval", args)
     assert r.returncode == 0, describe(r)
-    assert (
-        "compose a different model" in r.stderr and "grid.xbound" in r.stderr and "image.height" in r.stderr
-    )
+    assert "compose a different model" not in r.stderr  # nothing recomposed, no drift to report
     got, trained = json.loads(out.read_text()), json.loads((run / "metrics.json").read_text())
     assert _same_numbers(got["clean"], trained["clean"], "clean") == []
 
@@ -128,11 +127,11 @@ def test_checkpoint_config_wins_over_changed_defaults(tmp_path, tiny_run):
 def test_stored_data_and_eval_sections_win_over_a_recomposed_default(tmp_path, tiny_run):
     """A sweep run stores only its command-line overrides (not the sweep's preset): recomposed,
     they give the default data. Simulated by editing the stored config: the checkpoint's data and
-    eval sections are used, with a warning, and the user's own data.*/eval.* overrides still win."""
+    eval sections are used, and the user's own data.*/eval.* overrides still win."""
     from omegaconf import OmegaConf
 
-    from contrastalign.cli.evaluate import checkpoint_config
     from contrastalign.engine.checkpoint import load_checkpoint, save_checkpoint
+    from contrastalign.engine.run import checkpoint_config
 
     state = load_checkpoint(tiny_run[0] / "checkpoints" / "last.pt")
     stored = OmegaConf.create(state["config"])
@@ -142,7 +141,8 @@ def test_stored_data_and_eval_sections_win_over_a_recomposed_default(tmp_path, t
     ckpt = save_checkpoint(state, tmp_path / "ckpt" / "last.pt")
     r = run_cli("contrastalign-eval", [f"checkpoint={ckpt}", *EVAL, f"out={tmp_path / 'm.json'}"])
     assert r.returncode == 0, describe(r)
-    assert "data.world.lidar_beams (16 -> 32)" in r.stderr and "stored data and eval sections" in r.stderr
+    record = OmegaConf.load(Path(r.stdout.split("evaluation record: ", 1)[1].split()[0]) / "config.yaml")
+    assert record.data.world.lidar_beams == 16  # the stored data section
     got = json.loads((tmp_path / "m.json").read_text())
     assert set(got["spatial"]) == {"graphbev_code"}  # the stored eval.noise
     cfg = checkpoint_config(state, str(ckpt), ["data.world.lidar_beams=8", "eval.noise=[clean]"])
@@ -150,6 +150,37 @@ def test_stored_data_and_eval_sections_win_over_a_recomposed_default(tmp_path, t
     assert cfg.data.num_val == stored.data.num_val  # the rest of the stored data section
     cfg = checkpoint_config(state, str(ckpt), [])
     assert cfg.data.world.lidar_beams == 16
+
+
+def test_only_data_eval_and_inference_overrides_are_accepted(tiny_run):
+    """The allow-list: data/eval/noise keys and options, the inference-only fusion keys,
+    trainer.threads and device merge onto the stored config; anything else is refused, naming
+    the key and what may be overridden; a key the stored config lacks is named too."""
+    from omegaconf import OmegaConf
+
+    from contrastalign.config.compose import ConfigError
+    from contrastalign.engine.checkpoint import CheckpointError, load_checkpoint
+    from contrastalign.engine.run import checkpoint_config
+
+    ckpt = tiny_run[0] / "checkpoints" / "last.pt"
+    state = load_checkpoint(ckpt)
+    stored = OmegaConf.create(state["config"])
+    cfg = checkpoint_config(
+        state,
+        str(ckpt),
+        ["noise=spatial", "noise.preset=graphbev_code", "trainer.threads=1", "device=cpu"],
+    )
+    assert cfg.noise.preset == "graphbev_code" and cfg.trainer.threads == 1 and cfg.device == "cpu"
+    assert cfg.fusion == stored.fusion and cfg.image == stored.image and cfg.data == stored.data
+    for bad in ("seed=3", "trainer.lr=0.5", "image.height=32", "fusion=concat"):
+        with pytest.raises(
+            CheckpointError, match=r"(?s)change the model.*may override only data\.\*.*device"
+        ):
+            checkpoint_config(state, str(ckpt), [bad])
+    with pytest.raises(CheckpointError, match=r"trainer\.lr \(.* -> 0\.5\)"):
+        checkpoint_config(state, str(ckpt), ["eval.batch_size=1", "trainer.lr=0.5"])
+    with pytest.raises(ConfigError, match=r"eval\.typo is not a key"):
+        checkpoint_config(state, str(ckpt), ["eval.typo=1"])
 
 
 @pytest.mark.parametrize("threads", [1, 3])

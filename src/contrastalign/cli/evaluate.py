@@ -18,13 +18,13 @@ val; ``test``, ``mini_train`` and ``mini_val`` for nuScenes), ``results_json`` (
 predictions in the nuScenes results format; other settings beside it as
 ``<name>.<kind>_<setting>.json``) and ``run_dir`` are this tool's arguments. Several checkpoints:
 one call each (``for c in A B; do contrastalign-eval checkpoint=$c; done``; README, "Why
-contrastalign-eval is not a Hydra app"). Every other argument is a Hydra override, applied on top of the overrides
-the checkpoint was trained with. Overrides that would change the model are refused,
-except the inference-only ``fusion.match_threshold`` and ``fusion.viz_score_threshold``. Where the
-training overrides compose another model today (a default changed since training), the model
-sections stored in the checkpoint are used, with a warning. Likewise its stored ``data`` and
-``eval`` sections, where the recomposed ones differ (a sweep config's preset is not among the
-stored overrides), under the user's own ``data.*``/``eval.*`` overrides: by default the
+contrastalign-eval is not a Hydra app"). Every other argument is a Hydra override of the
+checkpoint's stored, resolved config (the config it was trained as,
+``engine/run.py:checkpoint_config``): ``data.*``, ``eval.*``,
+``noise.*``, the ``data=<option>`` and ``noise=<option>`` group overrides (which replace that
+section by the option's), the inference-only ``fusion.match_threshold``,
+``fusion.viz_score_threshold``, ``fusion.oracle`` and ``fusion.oracle_radius``,
+``trainer.threads`` and ``device``; any other override is refused, naming it. By default the
 checkpoint is evaluated as its run evaluated it. A single ``noise=...`` group override evaluates
 clean plus that setting; otherwise ``eval.noise`` is used. ``trainer.threads=N`` (N > 0) sets torch's
 threads, as in training; the count used is recorded in the metrics' ``run.threads``.
@@ -43,7 +43,7 @@ from pathlib import Path
 from omegaconf import OmegaConf
 
 from contrastalign.cli import split_args
-from contrastalign.config.compose import ConfigError, compose_config
+from contrastalign.config.compose import ConfigError
 from contrastalign.logs import echo
 
 OWN_ARGS = {"checkpoint": None, "out": None, "split": "val", "results_json": None, "run_dir": None}
@@ -51,47 +51,6 @@ OWN_ARGS = {"checkpoint": None, "out": None, "split": "val", "results_json": Non
 
 def parse_args(argv: list[str]) -> tuple[dict, list[str]]:
     return split_args(argv, OWN_ARGS)
-
-
-def checkpoint_config(state: dict, checkpoint: str, overrides: list[str], prog: str = "contrastalign-eval"):
-    """The config to evaluate a loaded checkpoint with: its training overrides (less noise, eval
-    and resume ones) plus ``overrides``. Overrides that change the model raise ``CheckpointError``;
-    where today's defaults compose another model, the checkpoint's stored model sections win.
-    The inference-only keys (``engine.run.INFERENCE_KEYS``, e.g. ``fusion.match_threshold``) may
-    be overridden."""
-    from contrastalign.engine.checkpoint import CheckpointError
-    from contrastalign.engine.run import INFERENCE_KEYS, adopt_sections, model_config_diff
-
-    saved = state.get("config", "")
-    base = [o for o in state.get("overrides", []) if not o.startswith(("noise", "eval.", "trainer.resume"))]
-    if any(o.split("=", 1)[0].lstrip("+~") == "data" for o in overrides):
-        # Another data source (e.g. a synthetic-world model on nuScenes): the training run's
-        # data.* values belong to its own source's schema.
-        base = [o for o in base if o.split("=", 1)[0].lstrip("+~").split(".", 1)[0] != "data"]
-    trained_cfg = compose_config(base)
-    cfg = compose_config(base + overrides)
-    diff = model_config_diff(OmegaConf.to_yaml(trained_cfg, resolve=True), cfg, ignore=INFERENCE_KEYS)
-    if diff:
-        raise CheckpointError(
-            f"overrides change the model that {checkpoint} was trained as: {', '.join(diff)}; "
-            "evaluate with the training config (data and noise overrides are fine)"
-        )
-    drift = model_config_diff(saved, cfg, ignore=INFERENCE_KEYS)
-    if drift:
-        # The training overrides compose to another model today (a default changed since, e.g.
-        # view_transform): the checkpoint's own resolved config says what it was trained as.
-        print(
-            f"{prog}: warning: with today's defaults the training overrides of {checkpoint} "
-            f"compose a different model ({', '.join(drift)}); using the checkpoint's stored values",
-            file=sys.stderr,
-        )
-        inference = {
-            k: OmegaConf.select(cfg, k) for k in INFERENCE_KEYS if OmegaConf.select(cfg, k) is not None
-        }
-        cfg = adopt_sections(cfg, saved)
-        for key, value in inference.items():
-            OmegaConf.update(cfg, key, value)
-    return _stored_data(cfg, saved, overrides, checkpoint, prog)
 
 
 def apply_threads(cfg) -> int:
@@ -105,57 +64,6 @@ def apply_threads(cfg) -> int:
     if threads > 0:
         torch.set_num_threads(threads)
     return torch.get_num_threads()
-
-
-STORED_SECTIONS = ("data", "eval")
-
-
-def _stored_data(cfg, saved: str, overrides: list[str], checkpoint: str, prog: str):
-    """``cfg`` with the checkpoint's stored ``data`` and ``eval`` sections where composing its
-    training overrides gives others. A run of a sweep config (``-cd sweeps -cn robustness``)
-    stores only its command-line overrides, not the sweep's ``preset: bench``: recomposed from the
-    default config, it would be evaluated on the demo world and the demo's 32 val samples. The
-    user's own ``data.*`` and ``eval.*`` overrides still apply; a ``data=...`` group override keeps
-    the composed data section."""
-    from contrastalign.engine.run import model_config_diff
-
-    keys = [o.split("=", 1)[0].lstrip("+~") for o in overrides]
-    sections = tuple(sec for sec in STORED_SECTIONS if sec not in keys)
-    if not saved or not sections:
-        return cfg
-    mine = [k for k in keys if k.startswith(tuple(f"{sec}." for sec in sections))]
-
-    def users(diff: str) -> bool:
-        key = diff.split(" ", 1)[0]
-        return any(key == k or key.startswith(k + ".") for k in mine)
-
-    drift = [
-        d
-        for d in model_config_diff(saved, cfg, sections)
-        if not users(d) and not d.startswith("data.cache_dir ")
-    ]
-    if not drift:
-        return cfg
-    print(
-        f"{prog}: warning: the training overrides of {checkpoint} compose another data or eval "
-        f"config than it was trained with ({', '.join(drift[:6])}{', ...' if len(drift) > 6 else ''}); "
-        f"using the checkpoint's stored {' and '.join(sections)} sections (override their keys to change them)",
-        file=sys.stderr,
-    )
-    # The cache is where this machine keeps rendered samples, not part of what was trained on.
-    user = {
-        k: OmegaConf.select(cfg, k) for k in [*mine, "data.cache_dir"] if OmegaConf.select(cfg, k) is not None
-    }
-    # Stored values over composed ones, key by key: a key added since training keeps its default.
-    stored = OmegaConf.to_container(OmegaConf.create(saved), resolve=False)
-    merged = OmegaConf.to_container(cfg, resolve=False)
-    for sec in sections:
-        if isinstance(stored.get(sec), dict):
-            merged[sec] = OmegaConf.to_container(OmegaConf.merge(merged[sec], stored[sec]), resolve=False)
-    cfg = OmegaConf.create(merged)
-    for key, value in user.items():
-        OmegaConf.update(cfg, key, value, force_add=True)
-    return cfg
 
 
 def eval_run_dir(checkpoint: str | Path, run_dir: str | Path | None = None) -> Path:

@@ -50,18 +50,19 @@ def match_statistics(
     whose ``matches.json`` holds it (also copied to ``out``)."""
     import torch
 
-    from contrastalign.cli.evaluate import apply_threads, checkpoint_config, eval_run_dir, write_record
+    from contrastalign.cli.evaluate import apply_threads, eval_run_dir, write_record
     from contrastalign.data.dataset import build_dataset
     from contrastalign.data.misalign import Corrupt, parse_noise
     from contrastalign.engine.checkpoint import CheckpointError, load_checkpoint, load_model_state
     from contrastalign.engine.evaluate import predict_split
+    from contrastalign.engine.run import checkpoint_config
     from contrastalign.evaluation.matches import sample_match_counts, summarize
     from contrastalign.models.detector import build_detector
 
     state = load_checkpoint(checkpoint)
     if not any(o.split("=", 1)[0] == "eval.noise" for o in overrides):
         overrides = [*overrides, "eval.noise=[" + ",".join(DEFAULT_NOISE) + "]"]
-    cfg = checkpoint_config(state, checkpoint, overrides, prog=PROG)
+    cfg = checkpoint_config(state, checkpoint, overrides)
     if not str(cfg.fusion.get("_target_", "")).endswith(MATCHING_FUSIONS):
         raise CheckpointError(
             f"{checkpoint} is a fusion={cfg.fusion._target_.rsplit('.', 1)[-1]} model; "

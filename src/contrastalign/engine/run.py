@@ -9,6 +9,7 @@ import os
 import random
 import shutil
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -21,10 +22,11 @@ __all__ = [
     "check_knobs",
     "seed_everything",
     "check_output_dir",
-    "model_config_diff",
     "INFERENCE_KEYS",
+    "EVAL_KEYS",
+    "EVAL_SECTIONS",
+    "checkpoint_config",
     "resume_config_diff",
-    "adopt_sections",
     "MODEL_SECTIONS",
     "RESUME_KEYS",
     "autocast_dtype",
@@ -33,22 +35,13 @@ __all__ = [
 
 # Top-level knobs that only some fusions read (DESIGN.md: a knob the fusion ignores must warn).
 KNOBS = ("tau", "k", "temperature")
-# Config sections that shape the model (a checkpoint must match them). The knobs are not listed
-# on their own: a part that reads one interpolates it, so its value shows up in that part's
-# section, and a knob the fusion ignores (``k`` for concat) does not change the model.
+# Config sections that shape the model, and keys that fix the optimisation trajectory: resuming
+# a training run with any of them changed is refused (``resume_config_diff``). The knobs are not
+# listed on their own: a part that reads one interpolates it, so its value shows up in that
+# part's section. A resume restores the optimiser and the scheduler from the checkpoint, so a
+# changed lr or schedule would be silently ignored, a changed max_steps would break the one-cycle
+# schedule part-way, and a changed batch size or seed would change the data order.
 MODEL_SECTIONS = ("backbone", "view_transform", "lidar", "fusion", "head", "grid", "image")
-# Model keys that leave the weights alone and act at inference only: an evaluation may change
-# them (ContrastAlign's retrieval threshold, the recording's score filter, the oracle).
-INFERENCE_KEYS = (
-    "fusion.match_threshold",
-    "fusion.viz_score_threshold",
-    "fusion.oracle",
-    "fusion.oracle_radius",
-)
-# Keys that fix the optimisation trajectory. A resume restores the optimiser and the scheduler
-# from the checkpoint, so a changed lr or schedule would be silently ignored, a changed
-# max_steps would break the one-cycle schedule part-way, and a changed batch size or seed would
-# change the data order: resuming with any of them changed is refused.
 RESUME_KEYS = (
     "seed",
     "trainer.max_steps",
@@ -59,6 +52,20 @@ RESUME_KEYS = (
     "trainer.div_factor",
     "trainer.final_div_factor",
 )
+# What an evaluation of a checkpoint may override on the checkpoint's stored config
+# (``checkpoint_config``): the data and the evaluation (``data.*``, ``eval.*``, the ``data=`` and
+# ``noise=`` options and ``noise.*``), the model keys that act at inference only and leave the
+# weights alone (ContrastAlign's retrieval threshold, the recording's score filter, the oracle),
+# and where it runs. Anything else would evaluate another model than the one trained.
+EVAL_SECTIONS = ("data", "eval", "noise")
+EVAL_GROUPS = ("data", "noise")
+INFERENCE_KEYS = (
+    "fusion.match_threshold",
+    "fusion.viz_score_threshold",
+    "fusion.oracle",
+    "fusion.oracle_radius",
+)
+EVAL_KEYS = (*INFERENCE_KEYS, "trainer.threads", "device")
 
 
 def fusion_knobs(cfg: DictConfig) -> tuple[str, ...]:
@@ -123,55 +130,93 @@ def check_output_dir(path: str | Path, min_free_bytes: int = 200 * 1024**2) -> P
 
 
 def _flatten(d, prefix=""):
-    out = {}
-    if isinstance(d, dict):
-        for k, v in d.items():
-            out.update(_flatten(v, f"{prefix}{k}."))
-    else:
-        out[prefix[:-1]] = d
-    return out
-
-
-def _section(container: dict, dotted: str) -> dict:
-    node = container
-    for part in dotted.split("."):
-        node = node.get(part) if isinstance(node, dict) else None
-    return _flatten(node, f"{dotted}.") if isinstance(node, dict) else {dotted: node}
-
-
-def model_config_diff(
-    saved_yaml: str, cfg: DictConfig, sections=MODEL_SECTIONS, ignore: tuple[str, ...] = ()
-) -> list[str]:
-    """``"key (checkpoint value -> this value)"`` for each dotted key under ``sections`` (top-level
-    or dotted names), other than those in ``ignore``, whose value differs between a checkpoint's
-    resolved config and ``cfg``."""
-    if not saved_yaml:
-        return []
-    saved = OmegaConf.to_container(OmegaConf.create(saved_yaml), resolve=False)
-    now = OmegaConf.to_container(cfg, resolve=True)
-    diff = []
-    for sec in sections:
-        a, b = _section(saved, sec), _section(now, sec)
-        for key in sorted(set(a) | set(b)):
-            if key not in ignore and a.get(key) != b.get(key):
-                diff.append(f"{key} ({a.get(key)!r} -> {b.get(key)!r})")
-    return diff
-
-
-def adopt_sections(cfg: DictConfig, saved_yaml: str, sections=MODEL_SECTIONS) -> DictConfig:
-    """``cfg`` with its top-level ``sections`` replaced by a checkpoint's stored ones (a plain,
-    unstructured config: the stored values were validated when the checkpoint was trained)."""
-    saved = OmegaConf.to_container(OmegaConf.create(saved_yaml), resolve=False)
-    merged = OmegaConf.to_container(cfg, resolve=False)
-    for sec in sections:
-        if sec in saved:
-            merged[sec] = saved[sec]
-    return OmegaConf.create(merged)
+    if not isinstance(d, dict):
+        return {prefix[:-1]: d}
+    return {k: v for key, sub in d.items() for k, v in _flatten(sub, f"{prefix}{key}.").items()}
 
 
 def resume_config_diff(saved_yaml: str, cfg: DictConfig) -> list[str]:
-    """What ``model_config_diff`` reports, plus the ``RESUME_KEYS`` that differ."""
-    return model_config_diff(saved_yaml, cfg, MODEL_SECTIONS + RESUME_KEYS)
+    """``"key (checkpoint value -> this value)"`` for each key under ``MODEL_SECTIONS`` or in
+    ``RESUME_KEYS`` whose value differs between a checkpoint's resolved config and ``cfg``: what
+    makes a resume of that checkpoint with ``cfg`` refused."""
+    if not saved_yaml:
+        return []
+    saved = _flatten(OmegaConf.to_container(OmegaConf.create(saved_yaml), resolve=False))
+    now = _flatten(OmegaConf.to_container(cfg, resolve=True))
+    watched = (*MODEL_SECTIONS, *RESUME_KEYS)
+    keys = {k for k in (*saved, *now) if k in watched or k.startswith(tuple(f"{w}." for w in watched))}
+    return [f"{k} ({saved.get(k)!r} -> {now.get(k)!r})" for k in sorted(keys) if saved.get(k) != now.get(k)]
+
+
+_ABSENT = object()
+
+
+def _may_override(key: str) -> bool:
+    return key in EVAL_KEYS or key in EVAL_GROUPS or key.startswith(tuple(f"{s}." for s in EVAL_SECTIONS))
+
+
+def checkpoint_config(state: dict, checkpoint: str, overrides: Sequence[str]) -> DictConfig:
+    """The config to evaluate a loaded checkpoint with: its stored, resolved config
+    (``state["config"]``), the config it was trained as, with ``overrides`` (Hydra syntax) merged
+    on. Only data, evaluation and run keys may be overridden (``EVAL_SECTIONS``, ``EVAL_KEYS``);
+    any other override raises ``CheckpointError`` naming it. A ``data=<option>`` or
+    ``noise=<option>`` group override replaces that section by the option's, composed from the
+    config files (with the section's own dotted overrides); other overrides must name a key of
+    the stored config (``ConfigError`` otherwise) unless prefixed with ``+``."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from contrastalign.config.compose import ConfigError, compose_config
+    from contrastalign.config.ranges import check_ranges
+    from contrastalign.errors import CheckpointError
+
+    saved = state.get("config") or ""
+    if not saved:
+        raise CheckpointError(
+            f"checkpoint {checkpoint} stores no config (state['config']), so it cannot be evaluated as it was "
+            "trained; evaluate a checkpoint written by contrastalign-train"
+        )
+    cfg = OmegaConf.create(saved)
+    try:
+        parsed = OverridesParser.create().parse_overrides(list(overrides))
+    except Exception as e:  # hydra's OverrideParseException names the override
+        raise ConfigError(f"invalid override ({e})") from e
+    refused = [o for o in parsed if not _may_override(o.key_or_group)]
+    if refused:
+        changes = [
+            f"{o.key_or_group} ({OmegaConf.select(cfg, o.key_or_group)!r} -> {o.value()!r})" for o in refused
+        ]
+        allowed = ", ".join(
+            [*(f"{s}.*" for s in EVAL_SECTIONS), *(f"{g}=<option>" for g in EVAL_GROUPS), *EVAL_KEYS]
+        )
+        raise CheckpointError(
+            f"overrides change the model that {checkpoint} was trained as: {', '.join(changes)}; "
+            f"an evaluation runs the checkpoint's stored config and may override only {allowed}"
+        )
+    groups = [o.key_or_group for o in parsed if o.key_or_group in EVAL_GROUPS and not o.is_delete()]
+    for group in groups:
+        # Only this section is composed (a default config with the option), nothing else.
+        lines = [o.input_line for o in parsed if o.key_or_group.split(".", 1)[0] == group]
+        section = compose_config(lines)[group]
+        cfg[group] = OmegaConf.to_container(section, resolve=False)
+    for o in parsed:
+        key = o.key_or_group
+        if key.split(".", 1)[0] in groups:
+            continue  # applied by the composition above
+        if o.is_sweep_override():
+            raise ConfigError(f"override {o.input_line!r}: a sweep; an evaluation takes one value per key")
+        if OmegaConf.select(cfg, key, default=_ABSENT) is _ABSENT and not (o.is_add() or o.is_force_add()):
+            raise ConfigError(
+                f"override {o.input_line!r}: {key} is not a key of the config stored in {checkpoint}; "
+                f"check its spelling (or add it with +{key}=...)"
+            )
+        if o.is_delete():
+            parent, _, leaf = key.rpartition(".")
+            node = OmegaConf.select(cfg, parent) if parent else cfg
+            node.pop(leaf, None)
+        else:
+            OmegaConf.update(cfg, key, o.value(), merge=False, force_add=True)
+    check_ranges(cfg)
+    return cfg
 
 
 def autocast_dtype(name: str) -> torch.dtype | None:
