@@ -9,7 +9,7 @@ import pytest
 import torch
 from ca_run_helpers import TINY, describe, run_cli
 
-from contrastalign.cli.train import check_run_dir_override
+from contrastalign.cli import check_run_dir_override
 
 FAST = [*TINY, "trainer.max_steps=1", "logger=none", "trainer.progress=false"]
 

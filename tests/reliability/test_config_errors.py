@@ -165,7 +165,7 @@ def test_joblib_sweep_runs_with_dataloader_workers(tmp_path):
 
 
 def test_launcher_threads_split_the_cores():
-    from contrastalign.cli.train import launcher_threads
+    from contrastalign.engine.run import launcher_threads
 
     assert launcher_threads(None, 2) == 0  # no parallel launcher: torch's default
     assert launcher_threads(2, 2) == 1

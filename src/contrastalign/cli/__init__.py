@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import tempfile
+from pathlib import Path
+
 
 def split_args(argv: list[str], own_args: dict) -> tuple[dict, list[str]]:
     """``(own, overrides)``: ``key=value`` arguments whose key is in ``own_args`` (a dict of
@@ -14,3 +18,39 @@ def split_args(argv: list[str], own_args: dict) -> tuple[dict, list[str]]:
         else:
             overrides.append(a)
     return own, overrides
+
+
+# Hydra options after which no job runs, or the run directory is not used.
+_NO_RUN_DIR = {"-m", "--multirun", "-h", "--help", "--hydra-help", "-c", "--cfg", "-i", "--info", "-sc"}
+
+
+def check_run_dir_override(argv: list[str]) -> str | None:
+    """The error for an explicit ``hydra.run.dir=PATH`` (or, with ``-m``, ``hydra.sweep.dir=PATH``)
+    that cannot be created, else None.
+
+    Hydra would fail on it too, but only with a bare traceback of its ``mkdir``. Nothing is
+    created: writability is probed with a temporary directory in the nearest existing ancestor.
+    """
+    multirun = bool({"-m", "--multirun"} & set(argv))
+    if (_NO_RUN_DIR - {"-m", "--multirun"}) & set(argv) or any(
+        a.startswith("--shell-completion") for a in argv
+    ):
+        return None
+    key = "hydra.sweep.dir=" if multirun else "hydra.run.dir="
+    dirs = [a.split("=", 1)[1] for a in argv if a.startswith(key)]
+    if not dirs or "${" in dirs[-1]:
+        return None
+    path = Path(dirs[-1]).expanduser().absolute()
+    if path.is_dir():
+        return None
+    what = f"choose another with {key}..."
+    ancestor = path
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        return f"output directory {path} cannot be created: {ancestor} is a file, not a directory; {what}"
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".contrastalign-probe-", dir=ancestor))
+    except OSError as e:
+        return f"output directory {path} cannot be created in {ancestor} ({e.strerror or e}); {what}"
+    return None

@@ -23,7 +23,16 @@ from contrastalign.logs import echo
 if TYPE_CHECKING:
     from contrastalign.engine.trainer import Trainer
 
-__all__ = ["Hook", "CheckpointHook", "EvalHook", "LoggingHook", "ProgressHook", "TrainVizHook", "train_frame"]
+__all__ = [
+    "Hook",
+    "LoggerHook",
+    "CheckpointHook",
+    "EvalHook",
+    "LoggingHook",
+    "ProgressHook",
+    "TrainVizHook",
+    "train_frame",
+]
 
 
 class Hook:
@@ -42,6 +51,30 @@ class Hook:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         return None
+
+
+class LoggerHook(Hook):
+    """The run's loggers (TensorBoard, rerun) as one ``viz.logger.MultiLogger``, opened when
+    training starts (``make_loggers() -> list of loggers``) and handed to the other hooks as
+    ``trainer.logger``: register it first. They stay open after training, for the final
+    evaluation's frames and the hparams; ``close()`` them when the run ends, also after a
+    failure (what was logged up to it stays readable)."""
+
+    def __init__(self, make_loggers: Callable[[], list]):
+        self.make_loggers = make_loggers
+        self.logger = None
+
+    def before_train(self) -> None:
+        if self.logger is None:
+            from contrastalign.viz.logger import MultiLogger
+
+            self.logger = MultiLogger(self.make_loggers())
+        self.trainer.logger = self.logger
+
+    def close(self) -> None:
+        if self.logger is not None:
+            self.logger.close()
+            self.logger = None
 
 
 class CheckpointHook(Hook):

@@ -30,6 +30,7 @@ __all__ = [
     "MODEL_SECTIONS",
     "RESUME_KEYS",
     "autocast_dtype",
+    "launcher_threads",
     "loader_kwargs",
 ]
 
@@ -217,6 +218,17 @@ def checkpoint_config(state: dict, checkpoint: str, overrides: Sequence[str]) ->
             OmegaConf.update(cfg, key, o.value(), merge=False, force_add=True)
     check_ranges(cfg)
     return cfg
+
+
+def launcher_threads(n_jobs: int | None, cores: int | None = None) -> int:
+    """Torch threads for one job of a parallel local launcher (joblib) running ``n_jobs`` jobs:
+    cores // n_jobs, at least 1, so that jobs x threads fits the machine (joblib's negative
+    n_jobs: cores + 1 + n_jobs). 0 (torch's default) without such a launcher (``n_jobs`` None/0)."""
+    if not n_jobs:
+        return 0
+    cores = cores or os.cpu_count() or 1
+    n = int(n_jobs) if int(n_jobs) > 0 else max(1, cores + 1 + int(n_jobs))
+    return max(1, cores // n)
 
 
 def autocast_dtype(name: str) -> torch.dtype | None:

@@ -111,8 +111,8 @@ class Trainer:
             scales the loss with a ``torch.amp.GradScaler`` (its state is in the checkpoint).
         dist: the ``DistInfo`` of this process.
         config_yaml: the resolved config, stored in checkpoints.
-        overrides: the run's Hydra overrides, stored in checkpoints (``contrastalign-eval`` composes
-            the same config from them).
+        overrides: the run's Hydra overrides, stored in checkpoints as a record
+            (``contrastalign-eval`` evaluates the stored ``config_yaml``).
         compat_check: ``(checkpoint_config_yaml) -> list of mismatched keys`` for resume.
     """
 
