@@ -181,6 +181,11 @@ def test_only_data_eval_and_inference_overrides_are_accepted(tiny_run):
         checkpoint_config(state, str(ckpt), ["eval.batch_size=1", "trainer.lr=0.5"])
     with pytest.raises(ConfigError, match=r"eval\.typo is not a key"):
         checkpoint_config(state, str(ckpt), ["eval.typo=1"])
+    # The stored YAML is untyped: an override is still checked against its section's schema.
+    with pytest.raises(ConfigError, match=r"eval\.batch_size=abc"):
+        checkpoint_config(state, str(ckpt), ["eval.batch_size=abc"])
+    with pytest.raises(ConfigError, match=r"eval\.batch_size=0: must be >= 1"):
+        checkpoint_config(state, str(ckpt), ["eval.batch_size=0"])
 
 
 @pytest.mark.parametrize("threads", [1, 3])

@@ -152,6 +152,65 @@ def resume_config_diff(saved_yaml: str, cfg: DictConfig) -> list[str]:
 _ABSENT = object()
 
 
+def _schema_of(section: str, node) -> DictConfig | None:
+    """The schema node (a structured config) of a stored config's top-level ``section``: the
+    group option whose ``_target_``, ``name`` or ``kind`` it has (``fusion``, ``data``,
+    ``noise``, ...), or the top-level schema's typed field (``eval``, ``grid``, ``image``);
+    None where none fits (a schema changed since training)."""
+    from hydra.core.config_store import ConfigStore
+
+    from contrastalign.config.schema import register_configs
+
+    register_configs()
+    repo = ConfigStore.instance().repo
+    if not isinstance(node, DictConfig):
+        return None
+    options = repo.get(section)
+    if isinstance(options, dict):
+        ident = ("_target_", "name", "kind")
+
+        def same(a, b) -> bool:
+            return all(str(a.get(k)) == str(b.get(k)) for k in ident if k in a or k in b)
+
+        candidates = [o.node for o in options.values() if isinstance(getattr(o, "node", None), DictConfig)]
+        candidates = [c for c in candidates if same(c, node)] if len(candidates) > 1 else candidates
+    else:
+        top = repo["config_schema.yaml"].node
+        candidates = [top[section]] if isinstance(top.get(section), DictConfig) else []
+    for schema in candidates:
+        try:
+            return OmegaConf.merge(schema, node)
+        except Exception:  # the stored section no longer fits this schema
+            continue
+    return None
+
+
+def _validate(cfg: DictConfig, parsed, checkpoint: str) -> None:
+    """Check the dotted overrides in ``parsed``, before they are merged into ``cfg``, against
+    the schema of their section: an unknown key or a wrong type raises ``ConfigError`` naming
+    it, and so does a value out of its range (``config/ranges.py``)."""
+    from contrastalign.config.compose import ConfigError
+    from contrastalign.config.ranges import check_ranges
+
+    typed: dict = {}
+    for o in parsed:
+        section, _, rest = o.key_or_group.partition(".")
+        if not rest or o.is_delete():
+            continue
+        if section not in typed:
+            typed[section] = _schema_of(section, cfg.get(section))
+        node = typed[section]
+        if node is None:
+            continue
+        try:
+            OmegaConf.update(node, rest, o.value(), merge=False)
+        except Exception as e:  # omegaconf's ValidationError / ConfigKeyError name the key
+            raise ConfigError(
+                f"override {o.input_line!r} does not fit the config of {checkpoint}: {e}"
+            ) from e
+    check_ranges(OmegaConf.create({k: v for k, v in typed.items() if v is not None}))
+
+
 def _may_override(key: str) -> bool:
     return key in EVAL_KEYS or key in EVAL_GROUPS or key.startswith(tuple(f"{s}." for s in EVAL_SECTIONS))
 
@@ -167,7 +226,6 @@ def checkpoint_config(state: dict, checkpoint: str, overrides: Sequence[str]) ->
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
     from contrastalign.config.compose import ConfigError, compose_config
-    from contrastalign.config.ranges import check_ranges
     from contrastalign.errors import CheckpointError
 
     saved = state.get("config") or ""
@@ -199,10 +257,9 @@ def checkpoint_config(state: dict, checkpoint: str, overrides: Sequence[str]) ->
         lines = [o.input_line for o in parsed if o.key_or_group.split(".", 1)[0] == group]
         section = compose_config(lines)[group]
         cfg[group] = OmegaConf.to_container(section, resolve=False)
-    for o in parsed:
+    dotted = [o for o in parsed if o.key_or_group.split(".", 1)[0] not in groups]  # groups: composed above
+    for o in dotted:
         key = o.key_or_group
-        if key.split(".", 1)[0] in groups:
-            continue  # applied by the composition above
         if o.is_sweep_override():
             raise ConfigError(f"override {o.input_line!r}: a sweep; an evaluation takes one value per key")
         if OmegaConf.select(cfg, key, default=_ABSENT) is _ABSENT and not (o.is_add() or o.is_force_add()):
@@ -210,13 +267,15 @@ def checkpoint_config(state: dict, checkpoint: str, overrides: Sequence[str]) ->
                 f"override {o.input_line!r}: {key} is not a key of the config stored in {checkpoint}; "
                 f"check its spelling (or add it with +{key}=...)"
             )
+    # The stored config is untyped YAML: the overrides are checked against their sections' schemas.
+    _validate(cfg, dotted, checkpoint)
+    for o in dotted:
         if o.is_delete():
-            parent, _, leaf = key.rpartition(".")
+            parent, _, leaf = o.key_or_group.rpartition(".")
             node = OmegaConf.select(cfg, parent) if parent else cfg
             node.pop(leaf, None)
         else:
-            OmegaConf.update(cfg, key, o.value(), merge=False, force_add=True)
-    check_ranges(cfg)
+            OmegaConf.update(cfg, o.key_or_group, o.value(), merge=False, force_add=True)
     return cfg
 
 
