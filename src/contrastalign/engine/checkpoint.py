@@ -2,10 +2,11 @@
 
 A checkpoint is a ``torch.save``d dict of plain tensors and Python containers only:
 ``model``, ``optimizer``, ``scheduler``, ``scaler`` (the fp16 ``GradScaler``'s state, empty
-otherwise), ``step``, ``epoch``, ``world_size``, ``rng`` (rank 0's
-torch/NumPy/Python/CUDA states, as tensors and lists) and ``rng_per_rank`` (every rank's),
-``hooks`` (hook states by hook class name), ``config`` (the resolved config as a YAML string),
-``overrides`` (the run's command-line overrides), ``format_version``. It is written to a temporary file in the same directory, fsynced, then
+otherwise), ``step``, ``epoch``, ``world_size``, ``rng`` (rank 0's torch/NumPy/Python/CUDA
+states, as tensors and lists) and ``rng_per_rank`` (every rank's), ``hooks`` (hook states by
+hook class name), ``config`` (the resolved config as a YAML string: what ``contrastalign-eval``
+evaluates with), ``overrides`` (the run's command-line overrides, a record),
+``format_version``. It is written to a temporary file in the same directory, fsynced, then
 renamed over the target (and the directory fsynced), so a crash at any point leaves either the
 old or the new file, never a partial one. Checkpoints are made world-readable (0644), like any
 other run output; ``mkstemp`` alone would leave them 0600.

@@ -1,6 +1,8 @@
-"""Building a run from a composed config: seeding, knob checks, output checks, the trainer.
+"""Helpers of a run: seeding, knob checks, output checks, loader settings, threads; the
+config a checkpoint is evaluated with (``checkpoint_config``) and the check that a resume fits
+its checkpoint (``resume_config_diff``).
 
-Shared by ``contrastalign-train`` and ``contrastalign-eval`` (the CLIs stay thin).
+Shared by ``engine/build.py`` (training), ``contrastalign-eval`` and the Python API.
 """
 
 from __future__ import annotations
