@@ -77,10 +77,11 @@ class Prediction:
 
 def detector_config(checkpoint: str | os.PathLike, overrides: Sequence[str] = ()):
     """``(state, cfg)``: the checkpoint read with ``weights_only=True`` and the config to run it
-    with, composed as ``contrastalign-eval`` composes it (``cli.evaluate.checkpoint_config``: the
-    training overrides plus ``overrides``; model-changing overrides are refused)."""
-    from contrastalign.cli.evaluate import checkpoint_config
+    with, as ``contrastalign-eval`` takes it (``engine.run.checkpoint_config``: the checkpoint's
+    stored config plus ``overrides`` of data, evaluation and inference-only keys; any other
+    override is refused)."""
     from contrastalign.engine.checkpoint import load_checkpoint
+    from contrastalign.engine.run import checkpoint_config
 
     state = load_checkpoint(checkpoint)
     return state, checkpoint_config(state, str(checkpoint), list(overrides))
@@ -90,7 +91,7 @@ class Detector:
     """A trained ``FusionDetector`` in eval mode on ``device``, with the config it runs under.
 
     Calling it on a ``Batch`` (``det(batch) -> (detections, aux)``) is the predictor the
-    evaluation uses (``evaluation.robustness.run_robustness``); ``predict`` is the friendly form.
+    evaluation uses (``engine.evaluate.run_robustness``); ``predict`` is the friendly form.
 
     Attributes: ``model``, ``cfg`` (the composed config), ``device``, ``checkpoint`` (path),
     ``step`` (the training step it was saved at).

@@ -1,6 +1,8 @@
-"""Building a run from a composed config: seeding, knob checks, output checks, the trainer.
+"""Helpers of a run: seeding, knob checks, output checks, loader settings, threads; the
+config a checkpoint is evaluated with (``checkpoint_config``) and the check that a resume fits
+its checkpoint (``resume_config_diff``).
 
-Shared by ``contrastalign-train`` and ``contrastalign-eval`` (the CLIs stay thin).
+Shared by ``engine/build.py`` (training), ``contrastalign-eval`` and the Python API.
 """
 
 from __future__ import annotations
@@ -9,6 +11,7 @@ import os
 import random
 import shutil
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -21,34 +24,27 @@ __all__ = [
     "check_knobs",
     "seed_everything",
     "check_output_dir",
-    "model_config_diff",
     "INFERENCE_KEYS",
+    "EVAL_KEYS",
+    "EVAL_SECTIONS",
+    "checkpoint_config",
     "resume_config_diff",
-    "adopt_sections",
     "MODEL_SECTIONS",
     "RESUME_KEYS",
     "autocast_dtype",
+    "launcher_threads",
     "loader_kwargs",
 ]
 
 # Top-level knobs that only some fusions read (DESIGN.md: a knob the fusion ignores must warn).
 KNOBS = ("tau", "k", "temperature")
-# Config sections that shape the model (a checkpoint must match them). The knobs are not listed
-# on their own: a part that reads one interpolates it, so its value shows up in that part's
-# section, and a knob the fusion ignores (``k`` for concat) does not change the model.
+# Config sections that shape the model, and keys that fix the optimisation trajectory: resuming
+# a training run with any of them changed is refused (``resume_config_diff``). The knobs are not
+# listed on their own: a part that reads one interpolates it, so its value shows up in that
+# part's section. A resume restores the optimiser and the scheduler from the checkpoint, so a
+# changed lr or schedule would be silently ignored, a changed max_steps would break the one-cycle
+# schedule part-way, and a changed batch size or seed would change the data order.
 MODEL_SECTIONS = ("backbone", "view_transform", "lidar", "fusion", "head", "grid", "image")
-# Model keys that leave the weights alone and act at inference only: an evaluation may change
-# them (ContrastAlign's retrieval threshold, the recording's score filter, the oracle).
-INFERENCE_KEYS = (
-    "fusion.match_threshold",
-    "fusion.viz_score_threshold",
-    "fusion.oracle",
-    "fusion.oracle_radius",
-)
-# Keys that fix the optimisation trajectory. A resume restores the optimiser and the scheduler
-# from the checkpoint, so a changed lr or schedule would be silently ignored, a changed
-# max_steps would break the one-cycle schedule part-way, and a changed batch size or seed would
-# change the data order: resuming with any of them changed is refused.
 RESUME_KEYS = (
     "seed",
     "trainer.max_steps",
@@ -59,6 +55,20 @@ RESUME_KEYS = (
     "trainer.div_factor",
     "trainer.final_div_factor",
 )
+# What an evaluation of a checkpoint may override on the checkpoint's stored config
+# (``checkpoint_config``): the data and the evaluation (``data.*``, ``eval.*``, the ``data=`` and
+# ``noise=`` options and ``noise.*``), the model keys that act at inference only and leave the
+# weights alone (ContrastAlign's retrieval threshold, the recording's score filter, the oracle),
+# and where it runs. Anything else would evaluate another model than the one trained.
+EVAL_SECTIONS = ("data", "eval", "noise")
+EVAL_GROUPS = ("data", "noise")
+INFERENCE_KEYS = (
+    "fusion.match_threshold",
+    "fusion.viz_score_threshold",
+    "fusion.oracle",
+    "fusion.oracle_radius",
+)
+EVAL_KEYS = (*INFERENCE_KEYS, "trainer.threads", "device")
 
 
 def fusion_knobs(cfg: DictConfig) -> tuple[str, ...]:
@@ -123,55 +133,163 @@ def check_output_dir(path: str | Path, min_free_bytes: int = 200 * 1024**2) -> P
 
 
 def _flatten(d, prefix=""):
-    out = {}
-    if isinstance(d, dict):
-        for k, v in d.items():
-            out.update(_flatten(v, f"{prefix}{k}."))
-    else:
-        out[prefix[:-1]] = d
-    return out
-
-
-def _section(container: dict, dotted: str) -> dict:
-    node = container
-    for part in dotted.split("."):
-        node = node.get(part) if isinstance(node, dict) else None
-    return _flatten(node, f"{dotted}.") if isinstance(node, dict) else {dotted: node}
-
-
-def model_config_diff(
-    saved_yaml: str, cfg: DictConfig, sections=MODEL_SECTIONS, ignore: tuple[str, ...] = ()
-) -> list[str]:
-    """``"key (checkpoint value -> this value)"`` for each dotted key under ``sections`` (top-level
-    or dotted names), other than those in ``ignore``, whose value differs between a checkpoint's
-    resolved config and ``cfg``."""
-    if not saved_yaml:
-        return []
-    saved = OmegaConf.to_container(OmegaConf.create(saved_yaml), resolve=False)
-    now = OmegaConf.to_container(cfg, resolve=True)
-    diff = []
-    for sec in sections:
-        a, b = _section(saved, sec), _section(now, sec)
-        for key in sorted(set(a) | set(b)):
-            if key not in ignore and a.get(key) != b.get(key):
-                diff.append(f"{key} ({a.get(key)!r} -> {b.get(key)!r})")
-    return diff
-
-
-def adopt_sections(cfg: DictConfig, saved_yaml: str, sections=MODEL_SECTIONS) -> DictConfig:
-    """``cfg`` with its top-level ``sections`` replaced by a checkpoint's stored ones (a plain,
-    unstructured config: the stored values were validated when the checkpoint was trained)."""
-    saved = OmegaConf.to_container(OmegaConf.create(saved_yaml), resolve=False)
-    merged = OmegaConf.to_container(cfg, resolve=False)
-    for sec in sections:
-        if sec in saved:
-            merged[sec] = saved[sec]
-    return OmegaConf.create(merged)
+    if not isinstance(d, dict):
+        return {prefix[:-1]: d}
+    return {k: v for key, sub in d.items() for k, v in _flatten(sub, f"{prefix}{key}.").items()}
 
 
 def resume_config_diff(saved_yaml: str, cfg: DictConfig) -> list[str]:
-    """What ``model_config_diff`` reports, plus the ``RESUME_KEYS`` that differ."""
-    return model_config_diff(saved_yaml, cfg, MODEL_SECTIONS + RESUME_KEYS)
+    """``"key (checkpoint value -> this value)"`` for each key under ``MODEL_SECTIONS`` or in
+    ``RESUME_KEYS`` whose value differs between a checkpoint's resolved config and ``cfg``: what
+    makes a resume of that checkpoint with ``cfg`` refused."""
+    if not saved_yaml:
+        return []
+    saved = _flatten(OmegaConf.to_container(OmegaConf.create(saved_yaml), resolve=False))
+    now = _flatten(OmegaConf.to_container(cfg, resolve=True))
+    watched = (*MODEL_SECTIONS, *RESUME_KEYS)
+    keys = {k for k in (*saved, *now) if k in watched or k.startswith(tuple(f"{w}." for w in watched))}
+    return [f"{k} ({saved.get(k)!r} -> {now.get(k)!r})" for k in sorted(keys) if saved.get(k) != now.get(k)]
+
+
+_ABSENT = object()
+
+
+def _schema_of(section: str, node) -> DictConfig | None:
+    """The schema node (a structured config) of a stored config's top-level ``section``: the
+    group option whose ``_target_``, ``name`` or ``kind`` it has (``fusion``, ``data``,
+    ``noise``, ...), or the top-level schema's typed field (``eval``, ``grid``, ``image``);
+    None where none fits (a schema changed since training)."""
+    from hydra.core.config_store import ConfigStore
+
+    from contrastalign.config.schema import register_configs
+
+    register_configs()
+    repo = ConfigStore.instance().repo
+    if not isinstance(node, DictConfig):
+        return None
+    options = repo.get(section)
+    if isinstance(options, dict):
+        ident = ("_target_", "name", "kind")
+
+        def same(a, b) -> bool:
+            return all(str(a.get(k)) == str(b.get(k)) for k in ident if k in a or k in b)
+
+        candidates = [o.node for o in options.values() if isinstance(getattr(o, "node", None), DictConfig)]
+        candidates = [c for c in candidates if same(c, node)] if len(candidates) > 1 else candidates
+    else:
+        top = repo["config_schema.yaml"].node
+        candidates = [top[section]] if isinstance(top.get(section), DictConfig) else []
+    for schema in candidates:
+        try:
+            return OmegaConf.merge(schema, node)
+        except Exception:  # the stored section no longer fits this schema
+            continue
+    return None
+
+
+def _validate(cfg: DictConfig, parsed, checkpoint: str) -> None:
+    """Check the dotted overrides in ``parsed``, before they are merged into ``cfg``, against
+    the schema of their section: an unknown key or a wrong type raises ``ConfigError`` naming
+    it, and so does a value out of its range (``config/ranges.py``)."""
+    from contrastalign.config.compose import ConfigError
+    from contrastalign.config.ranges import check_ranges
+
+    typed: dict = {}
+    for o in parsed:
+        section, _, rest = o.key_or_group.partition(".")
+        if not rest or o.is_delete():
+            continue
+        if section not in typed:
+            typed[section] = _schema_of(section, cfg.get(section))
+        node = typed[section]
+        if node is None:
+            continue
+        try:
+            OmegaConf.update(node, rest, o.value(), merge=False)
+        except Exception as e:  # omegaconf's ValidationError / ConfigKeyError name the key
+            raise ConfigError(
+                f"override {o.input_line!r} does not fit the config of {checkpoint}: {e}"
+            ) from e
+    check_ranges(OmegaConf.create({k: v for k, v in typed.items() if v is not None}))
+
+
+def _may_override(key: str) -> bool:
+    return key in EVAL_KEYS or key in EVAL_GROUPS or key.startswith(tuple(f"{s}." for s in EVAL_SECTIONS))
+
+
+def checkpoint_config(state: dict, checkpoint: str, overrides: Sequence[str]) -> DictConfig:
+    """The config to evaluate a loaded checkpoint with: its stored, resolved config
+    (``state["config"]``), the config it was trained as, with ``overrides`` (Hydra syntax) merged
+    on. Only data, evaluation and run keys may be overridden (``EVAL_SECTIONS``, ``EVAL_KEYS``);
+    any other override raises ``CheckpointError`` naming it. A ``data=<option>`` or
+    ``noise=<option>`` group override replaces that section by the option's, composed from the
+    config files (with the section's own dotted overrides); other overrides must name a key of
+    the stored config (``ConfigError`` otherwise) unless prefixed with ``+``."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from contrastalign.config.compose import ConfigError, compose_config
+    from contrastalign.errors import CheckpointError
+
+    saved = state.get("config") or ""
+    if not saved:
+        raise CheckpointError(
+            f"checkpoint {checkpoint} stores no config (state['config']), so it cannot be evaluated as it was "
+            "trained; evaluate a checkpoint written by contrastalign-train"
+        )
+    cfg = OmegaConf.create(saved)
+    try:
+        parsed = OverridesParser.create().parse_overrides(list(overrides))
+    except Exception as e:  # hydra's OverrideParseException names the override
+        raise ConfigError(f"invalid override ({e})") from e
+    refused = [o for o in parsed if not _may_override(o.key_or_group)]
+    if refused:
+        changes = [
+            f"{o.key_or_group} ({OmegaConf.select(cfg, o.key_or_group)!r} -> {o.value()!r})" for o in refused
+        ]
+        allowed = ", ".join(
+            [*(f"{s}.*" for s in EVAL_SECTIONS), *(f"{g}=<option>" for g in EVAL_GROUPS), *EVAL_KEYS]
+        )
+        raise CheckpointError(
+            f"overrides change the model that {checkpoint} was trained as: {', '.join(changes)}; "
+            f"an evaluation runs the checkpoint's stored config and may override only {allowed}"
+        )
+    groups = [o.key_or_group for o in parsed if o.key_or_group in EVAL_GROUPS and not o.is_delete()]
+    for group in groups:
+        # Only this section is composed (a default config with the option), nothing else.
+        lines = [o.input_line for o in parsed if o.key_or_group.split(".", 1)[0] == group]
+        section = compose_config(lines)[group]
+        cfg[group] = OmegaConf.to_container(section, resolve=False)
+    dotted = [o for o in parsed if o.key_or_group.split(".", 1)[0] not in groups]  # groups: composed above
+    for o in dotted:
+        key = o.key_or_group
+        if o.is_sweep_override():
+            raise ConfigError(f"override {o.input_line!r}: a sweep; an evaluation takes one value per key")
+        if OmegaConf.select(cfg, key, default=_ABSENT) is _ABSENT and not (o.is_add() or o.is_force_add()):
+            raise ConfigError(
+                f"override {o.input_line!r}: {key} is not a key of the config stored in {checkpoint}; "
+                f"check its spelling (or add it with +{key}=...)"
+            )
+    # The stored config is untyped YAML: the overrides are checked against their sections' schemas.
+    _validate(cfg, dotted, checkpoint)
+    for o in dotted:
+        if o.is_delete():
+            parent, _, leaf = o.key_or_group.rpartition(".")
+            node = OmegaConf.select(cfg, parent) if parent else cfg
+            node.pop(leaf, None)
+        else:
+            OmegaConf.update(cfg, o.key_or_group, o.value(), merge=False, force_add=True)
+    return cfg
+
+
+def launcher_threads(n_jobs: int | None, cores: int | None = None) -> int:
+    """Torch threads for one job of a parallel local launcher (joblib) running ``n_jobs`` jobs:
+    cores // n_jobs, at least 1, so that jobs x threads fits the machine (joblib's negative
+    n_jobs: cores + 1 + n_jobs). 0 (torch's default) without such a launcher (``n_jobs`` None/0)."""
+    if not n_jobs:
+        return 0
+    cores = cores or os.cpu_count() or 1
+    n = int(n_jobs) if int(n_jobs) > 0 else max(1, cores + 1 + int(n_jobs))
+    return max(1, cores // n)
 
 
 def autocast_dtype(name: str) -> torch.dtype | None:
