@@ -42,13 +42,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import proc_kib  # noqa: E402
 
 from contrastalign.config.compose import compose_config  # noqa: E402
-from contrastalign.data.dataset import build_dataset
-from contrastalign.engine.hooks import CheckpointHook, Hook, LoggingHook
-from contrastalign.engine.optim import build_optimizer, build_scheduler
-from contrastalign.engine.run import loader_kwargs, seed_everything
-from contrastalign.engine.trainer import ResumableSampler, Trainer
-from contrastalign.models.detector import build_detector
-from contrastalign.viz.logger import MultiLogger
+from contrastalign.engine.build import build, fit  # noqa: E402
+from contrastalign.engine.distributed import init_distributed  # noqa: E402
+from contrastalign.engine.hooks import Hook  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "soak.json"
@@ -142,50 +138,12 @@ class RSSHook(Hook):
 
 
 # ----------------------------------------------------------------------------- the run
-def build_trainer(cfg, run_dir: Path, hooks: list[Hook]) -> Trainer:
-    """What ``cli/train.py:train`` builds for one CPU process, without the evaluation."""
-    device = torch.device("cpu")
-    seed_everything(int(cfg.seed))
-    dataset = build_dataset(cfg, "train")
-    model = build_detector(cfg).to(device)
-    t = cfg.trainer
-    optimizer = build_optimizer(model, float(t.lr), float(t.weight_decay))
-    scheduler = build_scheduler(
-        optimizer,
-        float(t.lr),
-        int(t.max_steps),
-        float(t.pct_start),
-        float(t.div_factor),
-        float(t.final_div_factor),
-    )
-    sampler = ResumableSampler(dataset, 1, 0, shuffle=True, seed=int(cfg.seed))
-    all_hooks = [
-        *hooks,
-        CheckpointHook(run_dir / "checkpoints", int(t.checkpoint_every)),
-        LoggingHook(int(t.log_every)),
-    ]
-    trainer = Trainer(
-        model,
-        optimizer,
-        scheduler,
-        dataset,
-        sampler,
-        loader_kwargs(int(t.batch_size), int(t.num_workers), device),
-        max_steps=int(t.max_steps),
-        grad_clip=float(t.grad_clip),
-        hooks=all_hooks,
-    )
-    loggers = []
-    if cfg.logger.tensorboard:
-        from contrastalign.viz.tensorboard import TensorBoardLogger
-
-        loggers.append(TensorBoardLogger(run_dir / "tb"))
-    if cfg.logger.rerun:
-        from contrastalign.viz.rerun import RerunLogger
-
-        loggers.append(RerunLogger(run_dir / "recording.rrd", max_frames=10**9))
-    trainer.logger = MultiLogger(loggers)
-    return trainer
+def build_run(cfg, run_dir: Path, hook: Hook):
+    """The training run ``contrastalign-train`` builds (``engine/build.py:build``, CPU, one
+    process), with ``hook`` added; ``fit`` trains it, without the final evaluation."""
+    run = build(cfg, run_dir, [], info=init_distributed("cpu"))
+    run.trainer.register(hook)
+    return run
 
 
 def main() -> int:
@@ -215,7 +173,13 @@ def main() -> int:
     out = args.out or (OUT_QUICK if args.quick else OUT)
 
     torch.set_num_threads(args.threads)
-    overrides = [f"trainer.max_steps={args.steps}", "trainer.progress=false", *args.overrides]
+    # As the recorded runs: no training-batch visualisation (the demo preset logs one every 50 steps).
+    overrides = [
+        f"trainer.max_steps={args.steps}",
+        "trainer.progress=false",
+        "logger.viz_every=0",
+        *args.overrides,
+    ]
     cfg = compose_config(overrides)
     load_before = os.getloadavg()
     started = datetime.now().isoformat(timespec="seconds")
@@ -225,13 +189,13 @@ def main() -> int:
     )
     with tempfile.TemporaryDirectory(prefix="contrastalign-soak-") as tmp:
         rss = RSSHook(args.every)
-        trainer = build_trainer(cfg, Path(tmp), [rss])
-        t0 = time.perf_counter()
+        run = build_run(cfg, Path(tmp), rss)
+        trainer = run.trainer
         try:
-            trainer.train()
+            wall = fit(run)
         finally:
-            trainer.logger.close()
-        wall = time.perf_counter() - t0
+            if run.logging is not None:
+                run.logging.close()
         if rss.series[-1]["step"] != trainer.step:
             rss.record()
     g = growth(rss.series, warmup)

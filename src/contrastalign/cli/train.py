@@ -16,36 +16,17 @@ from __future__ import annotations
 import logging
 import os
 import sys
-from datetime import datetime
 from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from contrastalign.cli import check_run_dir_override
 from contrastalign.config import register_configs
 from contrastalign.logs import echo
 
-register_configs()
-
-
-def _run_id() -> str:
-    # torchrun ranks must agree on one directory: key it on the elastic run id when present.
-    rid = os.environ.get("TORCHELASTIC_RUN_ID")
-    if rid and os.environ.get("WORLD_SIZE", "1") != "1":
-        return f"torchrun/{rid}"
-    return datetime.now().strftime("%Y-%m-%d/%H-%M-%S")
-
-
-def _output_subdir() -> str | None:
-    # Only rank 0 writes Hydra's .hydra/ files.
-    return ".hydra" if os.environ.get("RANK", "0") == "0" else None
-
-
-if not OmegaConf.has_resolver("ca_run_id"):
-    OmegaConf.register_new_resolver("ca_run_id", _run_id, use_cache=True)
-    OmegaConf.register_new_resolver("ca_output_subdir", _output_subdir)
+register_configs()  # the schemas and the output-directory resolvers (config/resolvers.py)
 
 
 def train(

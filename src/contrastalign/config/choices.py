@@ -49,7 +49,7 @@ class Autocast(Choice):
 
 
 class InitFuser(Choice):
-    """``trainer.init_fuser`` (engine/checkpoint.py ``INIT_FUSER``)."""
+    """``trainer.init_fuser`` (models/init.py ``INIT_FUSER``)."""
 
     fresh = "fresh"
     lidar = "lidar"

@@ -75,7 +75,11 @@ class Config:
 
 
 def register_configs() -> None:
-    """Register the schema of the top-level config and of every group option (idempotent)."""
+    """Register the schema of the top-level config and of every group option, and the resolvers
+    of ``conf/config.yaml`` (idempotent)."""
+    from contrastalign.config.resolvers import register_resolvers
+
+    register_resolvers()
     cs = ConfigStore.instance()
     cs.store(name="config_schema", node=Config)
     # Every module of this package that defines ``register(cs)`` registers its group schemas.

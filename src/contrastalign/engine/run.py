@@ -228,6 +228,7 @@ def checkpoint_config(state: dict, checkpoint: str, overrides: Sequence[str]) ->
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
     from contrastalign.config.compose import ConfigError, compose_config
+    from contrastalign.engine.legacy import upgrade_config
     from contrastalign.errors import CheckpointError
 
     saved = state.get("config") or ""
@@ -236,7 +237,16 @@ def checkpoint_config(state: dict, checkpoint: str, overrides: Sequence[str]) ->
             f"checkpoint {checkpoint} stores no config (state['config']), so it cannot be evaluated as it was "
             "trained; evaluate a checkpoint written by contrastalign-train"
         )
-    cfg = OmegaConf.create(saved)
+    stored = OmegaConf.to_container(OmegaConf.create(saved), resolve=False)
+    renamed = upgrade_config(stored)  # a checkpoint of an older version: today's names
+    if renamed:
+        warnings.warn(
+            f"{checkpoint} was written by an older version of contrastalign; its stored config is read with "
+            f"today's names: {'; '.join(renamed)}",
+            UserWarning,
+            stacklevel=2,
+        )
+    cfg = OmegaConf.create(stored)
     try:
         parsed = OverridesParser.create().parse_overrides(list(overrides))
     except Exception as e:  # hydra's OverrideParseException names the override
