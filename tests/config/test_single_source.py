@@ -48,15 +48,20 @@ def test_model_schemas_are_the_constructors(group):
     """Reference: ``inspect.signature`` of the class each schema builds. Every field but
     ``_target_`` is a constructor parameter with the same default, and every keyword parameter
     the detector does not pass itself is a field."""
-    passed_by_detector = {"in_channels", "camera_channels", "lidar_channels"}
+    passed_by_detector = {"in_channels", "camera_channels", "lidar_channels", "depth_in_channels"}
     schemas = {s for (g, _), s in SCHEMAS.items() if g == group}
     assert schemas
     for schema in schemas:
-        params = {
-            n: p.default
-            for n, p in inspect.signature(schema.TARGET.__init__).parameters.items()
-            if n != "self" and p.kind not in (p.VAR_KEYWORD, p.VAR_POSITIONAL)
-        }
+        params: dict = {}
+        for cls in schema.TARGET.__mro__:  # a **kwargs constructor forwards to its base's
+            if "__init__" not in vars(cls) or not cls.__module__.startswith("contrastalign."):
+                continue
+            sig = inspect.signature(cls.__init__).parameters
+            for n, p in sig.items():
+                if n != "self" and p.kind not in (p.VAR_KEYWORD, p.VAR_POSITIONAL):
+                    params.setdefault(n, p.default)
+            if not any(p.kind == p.VAR_KEYWORD for p in sig.values()):
+                break
         fields = {f.name: f for f in dataclasses.fields(schema) if f.name != "_target_"}
         assert set(params) - passed_by_detector <= set(fields), schema.__name__
         for name, default in params.items():

@@ -206,7 +206,15 @@ def test_depth_inputs_match_loop_reference(seed, augment, k):
     assert got.shape == (6, 1 + k, H_IMG, W_IMG)
     np.testing.assert_array_equal(got.numpy(), expect.astype(np.float32))
     # Channel 0 is DepthLSS's sparse depth image.
-    dlss = DepthLSSTransform(16, 8, (H_IMG, W_IMG), 8, (-24, 24, 0.75), (-24, 24, 0.75), dbound=(1, 31, 1))
+    dlss = DepthLSSTransform(
+        16,
+        out_channels=8,
+        image_size=(H_IMG, W_IMG),
+        feature_stride=8,
+        xbound=(-24, 24, 0.75),
+        ybound=(-24, 24, 0.75),
+        dbound=(1, 31, 1),
+    )
     torch.testing.assert_close(got[:, :1], dlss.depth_inputs(b, (H_IMG, W_IMG)))
 
 

@@ -68,14 +68,30 @@ def _field(tp: Any, default: Any) -> tuple[Any, dataclasses.Field]:
 
 
 def _parameters(cls: type) -> list[tuple[str, Any, Any]]:
-    """``(name, annotation, default)`` of each keyword parameter of ``cls.__init__``."""
-    init = cls.__init__
-    hints = typing.get_type_hints(init)
-    out = []
-    for p in inspect.signature(init).parameters.values():
-        if p.name == "self" or p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD, p.POSITIONAL_ONLY):
+    """``(name, annotation, default)`` of each keyword parameter of ``cls.__init__``, and, where
+    it takes ``**kwargs``, of the first base class of this library that defines ``__init__``
+    (a subclass that forwards its base's parameters: ``DepthLSSTransform(**kwargs)``)."""
+    out, seen = [], set()
+    for klass in cls.__mro__:
+        if "__init__" not in vars(klass):
             continue
-        out.append((p.name, hints.get(p.name, Any), p.default))
+        if klass is not cls and not klass.__module__.startswith("contrastalign."):
+            break
+        init = klass.__init__
+        hints = typing.get_type_hints(init)
+        forwards = False
+        for p in inspect.signature(init).parameters.values():
+            forwards |= p.kind == p.VAR_KEYWORD
+            if (
+                p.name == "self"
+                or p.name in seen
+                or p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD, p.POSITIONAL_ONLY)
+            ):
+                continue
+            seen.add(p.name)
+            out.append((p.name, hints.get(p.name, Any), p.default))
+        if not forwards:
+            break
     return out
 
 

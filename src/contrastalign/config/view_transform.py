@@ -17,7 +17,10 @@ DepthLSSConfig = builds(
     DepthLSSTransform, name="DepthLSSConfig", exclude=("in_channels",), bases=(LSSConfig,)
 )
 GraphLSSConfig = builds(
-    GraphDepthLSSTransform, name="GraphLSSConfig", exclude=("in_channels",), bases=(LSSConfig,)
+    GraphDepthLSSTransform,
+    name="GraphLSSConfig",
+    exclude=("in_channels", "depth_in_channels"),  # 1 + num_neighbours, set by the class
+    bases=(LSSConfig,),
 )
 
 

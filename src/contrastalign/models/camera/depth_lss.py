@@ -17,7 +17,6 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from contrastalign.config.choices import BevPool
 from contrastalign.data.collate import Batch
 from contrastalign.models.camera.lss import LSSTransform, project_points
 
@@ -96,7 +95,7 @@ def _conv_bn_relu(cin: int, cout: int, k: int, stride: int = 1) -> list[nn.Modul
 class DepthLSSTransform(LSSTransform):
     """LSS with a LiDAR-depth branch (BEVFusion's DepthLSSTransform). Shapes as ``LSSTransform``.
 
-    Args (beyond ``LSSTransform``'s):
+    Args (beyond ``LSSTransform``'s, which ``**kwargs`` passes on):
         depth_in_channels: channels of ``depth_inputs`` (1 = the sparse depth image).
         dtransform_channels: widths of the depth branch (BEVFusion: 8, 32, 64).
         depthnet_channels: width of the two 3x3 convs of ``depthnet`` (BEVFusion: the image
@@ -106,19 +105,10 @@ class DepthLSSTransform(LSSTransform):
     def __init__(
         self,
         in_channels: int,
-        out_channels: int = 80,
-        image_size: Sequence[int] = (256, 704),
-        feature_stride: int = 8,
-        xbound: Sequence[float] = (-54.0, 54.0, 0.6),
-        ybound: Sequence[float] = (-54.0, 54.0, 0.6),
-        zbound: Sequence[float] = (-10.0, 10.0, 20.0),
-        dbound: Sequence[float] = (1.0, 60.0, 0.5),
-        downsample: int = 1,
-        bev_pool: BevPool = BevPool.fast,
-        depth_loss_weight: float = 0.0,
         depth_in_channels: int = 1,
         dtransform_channels: Sequence[int] = (8, 32, 64),
         depthnet_channels: int | None = None,
+        **kwargs,
     ) -> None:
         self.depth_in_channels = int(depth_in_channels)
         self.dtransform_channels = tuple(int(c) for c in dtransform_channels)
@@ -127,19 +117,7 @@ class DepthLSSTransform(LSSTransform):
                 f"view_transform.dtransform_channels must have 3 widths, got {list(dtransform_channels)}"
             )
         self.depthnet_channels = int(depthnet_channels) if depthnet_channels is not None else int(in_channels)
-        super().__init__(
-            in_channels=in_channels,
-            out_channels=out_channels,
-            image_size=image_size,
-            feature_stride=feature_stride,
-            xbound=xbound,
-            ybound=ybound,
-            zbound=zbound,
-            dbound=dbound,
-            downsample=downsample,
-            bev_pool=bev_pool,
-            depth_loss_weight=depth_loss_weight,
-        )
+        super().__init__(in_channels, **kwargs)
         c1, c2, c3 = self.dtransform_channels
         strides = dtransform_strides(self.feature_stride)
         layers = _conv_bn_relu(self.depth_in_channels, c1, 1)

@@ -41,7 +41,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from contrastalign.config.choices import BevPool, KnnBackend
+from contrastalign.config.choices import KnnBackend
 from contrastalign.data.collate import Batch
 from contrastalign.models.camera.depth_lss import (
     DepthLSSTransform,
@@ -262,7 +262,7 @@ class DualDepthTransform(nn.Module):
 class GraphDepthLSSTransform(DepthLSSTransform):
     """GraphBEV LocalAlign. Input and output as ``LSSTransform``; see the module docstring.
 
-    Args (beyond ``LSSTransform``'s):
+    Args (beyond ``LSSTransform``'s, which ``**kwargs`` passes on):
         num_neighbours: K nearest projected LiDAR neighbours of each point in the image plane
             (GraphBEV's released bevfusion_graph config: K_graph = 8). Not ContrastAlign's ``k``.
         dtransform_channels: (c1, c2, c3): each 1x1 branch -> c1, strided convs -> c2 -> c3
@@ -274,20 +274,11 @@ class GraphDepthLSSTransform(DepthLSSTransform):
     def __init__(
         self,
         in_channels: int,
-        out_channels: int = 80,
-        image_size: Sequence[int] = (256, 704),
-        feature_stride: int = 8,
-        xbound: Sequence[float] = (-54.0, 54.0, 0.6),
-        ybound: Sequence[float] = (-54.0, 54.0, 0.6),
-        zbound: Sequence[float] = (-10.0, 10.0, 20.0),
-        dbound: Sequence[float] = (1.0, 60.0, 0.5),
-        downsample: int = 1,
-        bev_pool: BevPool = BevPool.fast,
-        depth_loss_weight: float = 0.0,
         num_neighbours: int = 8,
         dtransform_channels: Sequence[int] = (8, 32, 64),
         depthnet_channels: int | None = None,
         knn_backend: KnnBackend = KnnBackend.auto,
+        **kwargs,
     ) -> None:
         k = num_neighbours
         if isinstance(k, bool) or int(k) != k or int(k) < 1:
@@ -302,20 +293,11 @@ class GraphDepthLSSTransform(DepthLSSTransform):
         self.k = int(k)
         self.knn_backend = knn_backend
         super().__init__(
-            in_channels=in_channels,
-            out_channels=out_channels,
-            image_size=image_size,
-            feature_stride=feature_stride,
-            xbound=xbound,
-            ybound=ybound,
-            zbound=zbound,
-            dbound=dbound,
-            downsample=downsample,
-            bev_pool=bev_pool,
-            depth_loss_weight=depth_loss_weight,
+            in_channels,
             depth_in_channels=1 + self.k,
             dtransform_channels=dtransform_channels,
             depthnet_channels=depthnet_channels,
+            **kwargs,
         )
         # Replaces DepthLSS's single-input branch; depthnet still sees c3 depth channels.
         self.dtransform = DualDepthTransform(

@@ -234,16 +234,16 @@ class _InstanceBase(Fusion):
         self,
         camera_channels: int,
         lidar_channels: int,
-        out_channels: int,
-        xbound: Sequence[float],
-        ybound: Sequence[float],
-        num_proposals: int,
-        peak_kernel: int,
-        proposal_channels: int,
-        instance_channels: int,
-        instance_loss_weight: float,
-        splat_sigma_scale: float,
-        splat_radius_cells: int,
+        out_channels: int = 256,
+        xbound: Sequence[float] = (-54.0, 54.0, 0.6),
+        ybound: Sequence[float] = (-54.0, 54.0, 0.6),
+        num_proposals: int = 200,
+        peak_kernel: int = 5,
+        proposal_channels: int = 64,
+        instance_channels: int = 64,
+        instance_loss_weight: float = 1.0,
+        splat_sigma_scale: float = 0.5,
+        splat_radius_cells: int = 4,
         proposal_stride: int = 1,
         instance_conv: InstanceConv = InstanceConv.sparse,
         camera_dropout: float = 0.0,
@@ -351,50 +351,22 @@ class ContrastAlignFusion(_InstanceBase):
         self,
         camera_channels: int,
         lidar_channels: int,
-        out_channels: int = 256,
-        xbound: Sequence[float] = (-54.0, 54.0, 0.6),
-        ybound: Sequence[float] = (-54.0, 54.0, 0.6),
         tau: float = 0.1,
         k: int = 8,
         temperature: float = 0.1,
         loss_weight: float = 0.1,
         loss_form: LossForm = LossForm.infonce,
         match_threshold: float = 0.3,
-        num_proposals: int = 200,
-        peak_kernel: int = 5,
-        proposal_channels: int = 64,
-        proposal_stride: int = 1,
         embed_dim: int = 128,
         embed_hidden: int = 256,
-        instance_channels: int = 64,
-        instance_loss_weight: float = 1.0,
         gt_rois: bool = True,
         gt_roi_jitter: Sequence[float] = (0.3, 0.05, 0.05),
-        splat_sigma_scale: float = 0.5,
-        splat_radius_cells: int = 4,
         viz_score_threshold: float = 0.1,
-        instance_conv: InstanceConv = InstanceConv.sparse,
         oracle: Oracle = Oracle.none,
         oracle_radius: float = 2.0,
-        camera_dropout: float = 0.0,
+        **kwargs,
     ):
-        super().__init__(
-            camera_channels,
-            lidar_channels,
-            out_channels,
-            xbound,
-            ybound,
-            num_proposals,
-            peak_kernel,
-            proposal_channels,
-            instance_channels,
-            instance_loss_weight,
-            splat_sigma_scale,
-            splat_radius_cells,
-            proposal_stride,
-            instance_conv,
-            camera_dropout,
-        )
+        super().__init__(camera_channels, lidar_channels, **kwargs)
         if oracle not in ORACLE:
             raise ValueError(f"fusion.oracle must be one of {ORACLE}, got {oracle!r}")
         self.oracle, self.oracle_radius = oracle, float(oracle_radius)
@@ -410,8 +382,10 @@ class ContrastAlignFusion(_InstanceBase):
         self.viz_score_threshold = float(viz_score_threshold)
         self.embed_lidar = RoIEmbedding(5 * lidar_channels, embed_dim, embed_hidden)
         self.embed_camera = RoIEmbedding(5 * camera_channels, embed_dim, embed_hidden)
-        self.value_camera = nn.Linear(5 * camera_channels, instance_channels)
-        self.fuser = ConvFuser(camera_channels + lidar_channels + instance_channels + 1, out_channels)
+        self.value_camera = nn.Linear(5 * camera_channels, self.instance_channels)
+        self.fuser = ConvFuser(
+            camera_channels + lidar_channels + self.instance_channels + 1, self.out_channels
+        )
         self.lidar_input = (int(camera_channels), int(camera_channels) + int(lidar_channels))
 
     def forward(self, camera_bev, lidar_bev, batch, targets=None) -> FusionOutput:
@@ -626,40 +600,14 @@ class InstancesOnlyFusion(_InstanceBase):
         self,
         camera_channels: int,
         lidar_channels: int,
-        out_channels: int = 256,
-        xbound: Sequence[float] = (-54.0, 54.0, 0.6),
-        ybound: Sequence[float] = (-54.0, 54.0, 0.6),
-        num_proposals: int = 200,
-        peak_kernel: int = 5,
-        proposal_channels: int = 64,
-        proposal_stride: int = 1,
-        instance_channels: int = 64,
-        instance_loss_weight: float = 1.0,
-        splat_sigma_scale: float = 0.5,
-        splat_radius_cells: int = 4,
-        instance_conv: InstanceConv = InstanceConv.sparse,
-        camera_dropout: float = 0.0,
+        **kwargs,
     ):
-        super().__init__(
-            camera_channels,
-            lidar_channels,
-            out_channels,
-            xbound,
-            ybound,
-            num_proposals,
-            peak_kernel,
-            proposal_channels,
-            instance_channels,
-            instance_loss_weight,
-            splat_sigma_scale,
-            splat_radius_cells,
-            proposal_stride,
-            instance_conv,
-            camera_dropout,
+        super().__init__(camera_channels, lidar_channels, **kwargs)
+        self.value_lidar = nn.Linear(5 * lidar_channels, self.instance_channels)
+        self.value_camera = nn.Linear(5 * camera_channels, self.instance_channels)
+        self.fuser = ConvFuser(
+            camera_channels + lidar_channels + 2 * self.instance_channels, self.out_channels
         )
-        self.value_lidar = nn.Linear(5 * lidar_channels, instance_channels)
-        self.value_camera = nn.Linear(5 * camera_channels, instance_channels)
-        self.fuser = ConvFuser(camera_channels + lidar_channels + 2 * instance_channels, out_channels)
         self.lidar_input = (int(camera_channels), int(camera_channels) + int(lidar_channels))
 
     def forward(self, camera_bev, lidar_bev, batch, targets=None) -> FusionOutput:

@@ -35,13 +35,12 @@ frame, ``(x, y, z, l, w, h, yaw, vx, vy)``.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from contrastalign.config.choices import InstanceConv, Oracle
+from contrastalign.config.choices import Oracle
 from contrastalign.models.fusion.concat import ConvFuser
 from contrastalign.models.fusion.contrastalign import ORACLE, _graph_anchor, _InstanceBase
 from contrastalign.models.fusion.instances import (
@@ -136,9 +135,6 @@ class ContrastAlignLocalFusion(_InstanceBase):
         self,
         camera_channels: int,
         lidar_channels: int,
-        out_channels: int = 256,
-        xbound: Sequence[float] = (-54.0, 54.0, 0.6),
-        ybound: Sequence[float] = (-54.0, 54.0, 0.6),
         temperature: float = 0.1,
         loss_weight: float = 0.1,
         search_radius: float = 8.0,
@@ -150,38 +146,13 @@ class ContrastAlignLocalFusion(_InstanceBase):
         assign_radius: float = 2.0,
         detach_attention: bool = True,
         heatmap_features: bool = False,
-        num_proposals: int = 200,
-        peak_kernel: int = 5,
-        proposal_channels: int = 64,
-        proposal_stride: int = 1,
         embed_dim: int = 128,
         embed_hidden: int = 256,
-        instance_channels: int = 64,
-        instance_loss_weight: float = 1.0,
-        splat_sigma_scale: float = 0.5,
-        splat_radius_cells: int = 4,
         viz_score_threshold: float = 0.1,
-        instance_conv: InstanceConv = InstanceConv.sparse,
         oracle: Oracle = Oracle.none,
-        camera_dropout: float = 0.0,
+        **kwargs,
     ):
-        super().__init__(
-            camera_channels,
-            lidar_channels,
-            out_channels,
-            xbound,
-            ybound,
-            num_proposals,
-            peak_kernel,
-            proposal_channels,
-            instance_channels,
-            instance_loss_weight,
-            splat_sigma_scale,
-            splat_radius_cells,
-            proposal_stride,
-            instance_conv,
-            camera_dropout,
-        )
+        super().__init__(camera_channels, lidar_channels, **kwargs)
         if temperature <= 0:
             raise ValueError(f"temperature must be > 0, got {temperature}")
         if oracle not in ORACLE:
@@ -204,11 +175,13 @@ class ContrastAlignLocalFusion(_InstanceBase):
         self.embed_dim = int(embed_dim)
         self.embed_lidar = RoIEmbedding(5 * (lidar_channels + heat), embed_dim, embed_hidden)
         self.embed_camera = RoIEmbedding(5 * (camera_channels + heat), embed_dim, embed_hidden)
-        self.value_camera = nn.Linear(5 * (camera_channels + heat), instance_channels)
+        self.value_camera = nn.Linear(5 * (camera_channels + heat), self.instance_channels)
         self.null_embedding = (
             nn.Parameter(torch.randn(embed_dim) / math.sqrt(embed_dim)) if null_candidate else None
         )
-        self.fuser = ConvFuser(camera_channels + lidar_channels + instance_channels + 1, out_channels)
+        self.fuser = ConvFuser(
+            camera_channels + lidar_channels + self.instance_channels + 1, self.out_channels
+        )
         self.lidar_input = (int(camera_channels), int(camera_channels) + int(lidar_channels))
 
     @property
