@@ -12,7 +12,7 @@ import pytest
 
 import contrastalign.config as pkg
 from contrastalign.config.compose import compose_config
-from contrastalign.config.ranges import NO_RANGE, RANGES, Range, _ranges_of
+from contrastalign.config.ranges import BY_NAME, NO_RANGE, RANGES, Range, _ranges_of
 
 
 def _schemas() -> list[type]:
@@ -53,6 +53,8 @@ def test_every_scalar_numeric_field_has_a_range():
 
 
 def test_every_range_names_a_real_field():
+    every = {f.name for t in _schemas() for f in dataclasses.fields(t)}
+    assert set(BY_NAME) <= every, f"BY_NAME names no field: {sorted(set(BY_NAME) - every)}"
     for t, table in RANGES.items():
         fields = {f.name for f in dataclasses.fields(t)}
         assert set(table) <= fields, f"{t.__name__}: {sorted(set(table) - fields)} are not fields"

@@ -15,6 +15,7 @@ of the two tables, so a new field cannot be forgotten.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -24,21 +25,17 @@ from contrastalign.config.backbone import BackboneConfig, SwinTBackboneConfig, T
 from contrastalign.config.data import AugmentConfig, NuScenesDataConfig, SyntheticDataConfig
 from contrastalign.config.eval import EvalConfig
 from contrastalign.config.fusion import (
-    CameraOnlyFusionConfig,
-    ConcatFusionConfig,
     ContrastAlignFusionConfig,
     ContrastAlignLocalFusionConfig,
     GraphBEVFusionConfig,
-    InstancesOnlyFusionConfig,
-    LidarOnlyFusionConfig,
 )
-from contrastalign.config.head import BEVDecoderConfig, CenterPointHeadConfig, TransFusionHeadConfig
+from contrastalign.config.head import CenterPointHeadConfig, TransFusionHeadConfig
 from contrastalign.config.lidar import PillarsConfig
 from contrastalign.config.logger import LoggerConfig
 from contrastalign.config.noise import NoiseConfig
 from contrastalign.config.schema import Config, ImageConfig
 from contrastalign.config.trainer import TrainerConfig
-from contrastalign.config.view_transform import DepthLSSConfig, GraphLSSConfig, LSSConfig
+from contrastalign.config.view_transform import GraphLSSConfig, LSSConfig
 from contrastalign.config.world import ClassSpec, WorldConfig
 
 __all__ = ["Range", "RANGES", "NO_RANGE", "check_ranges", "range_problems"]
@@ -92,25 +89,60 @@ CAMERA_DROPOUT = Range(
     0, 1, hi_open=True, why="the training-time dropout probability of the dense camera BEV"
 )
 
+# Ranges by field name, for every schema: a name means the same in every part (``out_channels``
+# is a channel count wherever it appears). ``RANGES`` below adds what is particular to one schema,
+# and wins where both name a field.
+BY_NAME: dict[str, Range] = {
+    "seed": SEED,
+    "num_workers": WORKERS,
+    "batch_size": COUNT,
+    "image_height": SIZE,
+    "image_width": SIZE,
+    "num_proposals": COUNT,
+    "camera_dropout": CAMERA_DROPOUT,
+    "embed_dim": CHANNELS,
+    "embed_hidden": CHANNELS,
+    "proposal_stride": at_least(1, "a stride"),
+    "layer_strides": at_least(1, "a stride"),
+    "layer_nums": at_least(0, "blocks per stage"),
+    "splat_radius_cells": at_least(0, "a radius (cells)"),
+    "splat_sigma_scale": positive("a Gaussian width factor"),
+    "peak_kernel": at_least(1, "a max-pool kernel (cells)"),
+    "min_radius": at_least(0, "a radius (cells)"),
+    "code_weights": at_least(0, "a loss weight"),
+    "upsample_strides": positive("an upsampling factor"),
+    "viz_score_threshold": unit("a score"),
+    "score_threshold": unit("a score"),
+    "gaussian_overlap": Range(0, 1, lo_open=True, hi_open=True, why="a box overlap"),
+    "heatmap_alpha": at_least(0, "the Gaussian focal loss's exponent"),
+    "heatmap_gamma": at_least(0, "the Gaussian focal loss's exponent"),
+    "num_classes": Range(1, 10, why="the nuScenes detection classes"),
+    "max_boxes": Range(1, 500, why="boxes per sample (the nuScenes results format allows 500)"),
+}
+# ... and by the end of its name: every ``*_channels`` is a channel count, every ``*_weight`` a
+# loss weight.
+BY_SUFFIX: tuple[tuple[str, Range], ...] = (("_channels", CHANNELS), ("_weight", WEIGHT))
+
+
+def _by_name(name: str) -> Range | None:
+    if name in BY_NAME:
+        return BY_NAME[name]
+    return next((r for suffix, r in BY_SUFFIX if name.endswith(suffix)), None)
+
+
 RANGES: dict[type, dict[str, Range]] = {
     Config: {
         "tau": Range(0, 1, hi_open=True, why="the BEV IoU threshold for positive pairs (Eq. 7)"),
         "k": at_least(1, "the number of nearest camera instances (Eq. 9)"),
         "temperature": positive("the InfoNCE temperature"),
-        "seed": SEED,
     },
     ImageConfig: {"height": SIZE, "width": SIZE},
     EvalConfig: {
-        "batch_size": COUNT,
-        "num_workers": WORKERS,
         "max_samples": at_least(1, "a number of samples (null: the whole split)"),
         "first_sample": at_least(0, "a sample index"),
-        "seed": SEED,
     },
     TrainerConfig: {
         "max_steps": at_least(1, "a number of optimiser steps"),
-        "batch_size": COUNT,
-        "num_workers": WORKERS,
         "lr": positive("the learning rate"),
         "weight_decay": at_least(0, "AdamW's weight decay"),
         "pct_start": Range(0, 1, lo_open=True, hi_open=True, why="the one-cycle warm-up share of the steps"),
@@ -140,10 +172,9 @@ RANGES: dict[type, dict[str, Range]] = {
         "lag_max_s": at_least(0, "a lag (s)"),
         "misalign_scale_max": at_least(0, "a factor on graphbev_code's noise stds"),
     },
-    BackboneConfig: {"out_channels": CHANNELS, "stride": at_least(1, "a feature stride")},
+    BackboneConfig: {"stride": at_least(1, "a feature stride")},
     TinyBackboneConfig: {"widths": CHANNELS, "blocks": at_least(1, "blocks per stage")},
     SwinTBackboneConfig: {
-        "embed_dim": CHANNELS,
         "depths": at_least(1, "blocks per stage"),
         "num_heads": at_least(1, "attention heads"),
         "window_size": at_least(1, "the attention window (tokens)"),
@@ -153,38 +184,22 @@ RANGES: dict[type, dict[str, Range]] = {
         "attn_drop_rate": Range(0, 1, hi_open=True, why="a dropout probability"),
     },
     LSSConfig: {
-        "out_channels": CHANNELS,
         "image_size": SIZE,
         "feature_stride": at_least(1, "a feature stride"),
         "downsample": at_least(1, "a downsampling factor"),
-        "depth_loss_weight": WEIGHT,
-    },
-    DepthLSSConfig: {
-        "depth_in_channels": CHANNELS,
-        "dtransform_channels": CHANNELS,
-        "depthnet_channels": CHANNELS,
     },
     GraphLSSConfig: {
         "num_neighbours": at_least(1, "the number of projected LiDAR neighbours"),
-        "dtransform_channels": CHANNELS,
-        "depthnet_channels": CHANNELS,
     },
     SyntheticDataConfig: {
-        "seed": SEED,
         "num_train": at_least(0, "a number of samples"),
         "num_val": at_least(0, "a number of samples"),
-        "image_height": SIZE,
-        "image_width": SIZE,
-        "num_workers": WORKERS,
     },
     NuScenesDataConfig: {
         "num_sweeps": at_least(0, "previous LiDAR sweeps per keyframe"),
         "sweep_remove_close_m": at_least(0, "a radius (m)"),
         "velocity_max_time_diff_s": positive("a time difference (s)"),
         "lag_tolerance_s": at_least(0, "a time tolerance (s)"),
-        "image_height": SIZE,
-        "image_width": SIZE,
-        "num_workers": WORKERS,
     },
     WorldConfig: {
         "radius_m": LENGTH,
@@ -230,138 +245,44 @@ RANGES: dict[type, dict[str, Range]] = {
         "speed": at_least(0, "a speed (m/s)"),
         "dark_fraction": unit("a share of instances"),
     },
-    ConcatFusionConfig: {"out_channels": CHANNELS, "camera_dropout": CAMERA_DROPOUT},
-    LidarOnlyFusionConfig: {"out_channels": CHANNELS},
-    CameraOnlyFusionConfig: {"out_channels": CHANNELS},
-    InstancesOnlyFusionConfig: {
-        "out_channels": CHANNELS,
-        "num_proposals": COUNT,
-        "peak_kernel": at_least(1, "a max-pool kernel (cells)"),
-        "proposal_channels": CHANNELS,
-        "proposal_stride": at_least(1, "a stride"),
-        "instance_channels": CHANNELS,
-        "instance_loss_weight": WEIGHT,
-        "splat_sigma_scale": positive("a Gaussian width factor"),
-        "splat_radius_cells": at_least(0, "a radius (cells)"),
-        "camera_dropout": CAMERA_DROPOUT,
-    },
     ContrastAlignFusionConfig: {
-        "out_channels": CHANNELS,
         "tau": Range(0, 1, hi_open=True, why="the BEV IoU threshold for positive pairs (Eq. 7)"),
         "k": at_least(1, "the number of nearest camera instances (Eq. 9)"),
         "temperature": positive("the InfoNCE temperature"),
-        "loss_weight": WEIGHT,
         "match_threshold": Range(-1, 1, why="a cosine similarity"),
-        "num_proposals": COUNT,
-        "peak_kernel": at_least(1, "a max-pool kernel (cells)"),
-        "proposal_channels": CHANNELS,
-        "proposal_stride": at_least(1, "a stride"),
-        "embed_dim": CHANNELS,
-        "embed_hidden": CHANNELS,
-        "instance_channels": CHANNELS,
-        "instance_loss_weight": WEIGHT,
         "gt_roi_jitter": at_least(0, "a jitter (std)"),
-        "splat_sigma_scale": positive("a Gaussian width factor"),
-        "splat_radius_cells": at_least(0, "a radius (cells)"),
-        "viz_score_threshold": unit("a score"),
         "oracle_radius": LENGTH,
-        "camera_dropout": CAMERA_DROPOUT,
     },
     ContrastAlignLocalFusionConfig: {
-        "out_channels": CHANNELS,
         "temperature": positive("the InfoNCE and attention temperature"),
-        "loss_weight": WEIGHT,
         "search_radius": at_least(0, "the candidates' search radius R (m)"),
         "offset_step": LENGTH,
-        "score_threshold": unit("a score"),
         "label_sigma": LENGTH,
         "assign_radius": LENGTH,
-        "num_proposals": COUNT,
-        "peak_kernel": at_least(1, "a max-pool kernel (cells)"),
-        "proposal_channels": CHANNELS,
-        "proposal_stride": at_least(1, "a stride"),
-        "embed_dim": CHANNELS,
-        "embed_hidden": CHANNELS,
-        "instance_channels": CHANNELS,
-        "instance_loss_weight": WEIGHT,
-        "splat_sigma_scale": positive("a Gaussian width factor"),
-        "splat_radius_cells": at_least(0, "a radius (cells)"),
-        "viz_score_threshold": unit("a score"),
-        "camera_dropout": CAMERA_DROPOUT,
     },
     GraphBEVFusionConfig: {
-        "camera_dropout": CAMERA_DROPOUT,
-        "out_channels": CHANNELS,
-        "offset_channels": CHANNELS,
         "max_shift_cells": at_least(0, "a shift (cells)"),
-        "align_loss_weight": WEIGHT,
     },
     PillarsConfig: {
         "pillar_size": LENGTH,
         "max_points_per_pillar": COUNT,
         "max_pillars": COUNT,
         "point_features": Range(1, 5, why="point features (x, y, z, intensity, ring)"),
-        "pfn_channels": CHANNELS,
-        "backbone_channels": CHANNELS,
-        "layer_nums": at_least(0, "blocks per stage"),
-        "layer_strides": at_least(1, "a stride"),
-        "fpn_channels": CHANNELS,
-        "upsample_strides": positive("an upsampling factor"),
-    },
-    BEVDecoderConfig: {
-        "out_channels": CHANNELS,
-        "layer_nums": at_least(0, "blocks per stage"),
-        "layer_strides": at_least(1, "a stride"),
-        "fpn_out_channels": CHANNELS,
-        "upsample_strides": positive("an upsampling factor"),
     },
     TransFusionHeadConfig: {
-        "num_classes": Range(1, 10, why="the nuScenes detection classes"),
-        "hidden_channels": CHANNELS,
-        "num_proposals": COUNT,
         "num_heads": at_least(1, "attention heads"),
-        "ffn_channels": CHANNELS,
         "dropout": Range(0, 1, hi_open=True, why="a dropout probability"),
-        "head_channels": CHANNELS,
-        "peak_kernel": at_least(1, "a max-pool kernel (cells)"),
-        "cls_cost_weight": WEIGHT,
-        "reg_cost_weight": WEIGHT,
-        "iou_cost_weight": WEIGHT,
         "focal_alpha": unit("the focal loss's class balance"),
         "focal_gamma": at_least(0, "the focal loss's exponent"),
-        "heatmap_alpha": at_least(0, "the Gaussian focal loss's exponent"),
-        "heatmap_gamma": at_least(0, "the Gaussian focal loss's exponent"),
-        "gaussian_overlap": Range(0, 1, lo_open=True, hi_open=True, why="a box overlap"),
-        "min_radius": at_least(0, "a radius (cells)"),
-        "code_weights": at_least(0, "a loss weight"),
-        "loss_heatmap_weight": WEIGHT,
-        "loss_cls_weight": WEIGHT,
-        "loss_bbox_weight": WEIGHT,
-        "score_threshold": unit("a score"),
-        "max_boxes": Range(1, 500, why="boxes per sample (the nuScenes results format allows 500)"),
     },
     CenterPointHeadConfig: {
-        "num_classes": Range(1, 10, why="the nuScenes detection classes"),
-        "shared_channels": CHANNELS,
-        "head_channels": CHANNELS,
-        "peak_kernel": at_least(1, "a max-pool kernel (cells)"),
         "num_peaks": COUNT,
-        "score_threshold": unit("a score"),
-        "max_boxes": Range(1, 500, why="boxes per sample (the nuScenes results format allows 500)"),
-        "gaussian_overlap": Range(0, 1, lo_open=True, hi_open=True, why="a box overlap"),
-        "min_radius": at_least(0, "a radius (cells)"),
-        "code_weights": at_least(0, "a loss weight"),
-        "heatmap_alpha": at_least(0, "the Gaussian focal loss's exponent"),
-        "heatmap_gamma": at_least(0, "the Gaussian focal loss's exponent"),
-        "loss_heatmap_weight": WEIGHT,
-        "loss_bbox_weight": WEIGHT,
     },
     NoiseConfig: {
         "severity": Range(1, 5, why="a benchmark severity"),
         "rot_deg": at_least(0, "a rotation magnitude (degrees)"),
         "trans_m": at_least(0, "a translation magnitude (m)"),
         "lag_s": at_least(0, "a lag (s)"),
-        "seed": SEED,
     },
 }
 # List fields of numbers that have no element range, and why (every scalar int and float field
@@ -376,6 +297,8 @@ NO_RANGE: dict[str, str] = {
 
 def _ranges_of(t: type) -> dict[str, Range]:
     out: dict[str, Range] = {}
+    if dataclasses.is_dataclass(t):
+        out = {f.name: r for f in dataclasses.fields(t) if (r := _by_name(f.name)) is not None}
     for cls in reversed(t.__mro__):
         out.update(RANGES.get(cls, {}))
     return out
