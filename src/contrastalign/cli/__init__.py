@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 import tempfile
 from pathlib import Path
 
@@ -17,6 +18,21 @@ def split_args(argv: list[str], own_args: dict) -> tuple[dict, list[str]]:
             own[key] = a.split("=", 1)[1]
         else:
             overrides.append(a)
+    return own, overrides
+
+
+def tool_args(argv: list[str] | None, doc: str, own_args: dict, prog: str, required: str | None = None):
+    """``(own, overrides)`` of a ``key=value`` tool (``split_args``), or the exit code where it
+    should stop: 0 after printing ``doc`` for ``-h``/``--help``, 2 when the ``required`` argument
+    is missing (said on stderr)."""
+    argv = sys.argv[1:] if argv is None else argv
+    if any(a in ("-h", "--help") for a in argv):
+        print(doc)
+        return 0
+    own, overrides = split_args(argv, own_args)
+    if required and not own[required]:
+        print(f"{prog}: {required}=PATH is required (see --help)", file=sys.stderr)
+        return 2
     return own, overrides
 
 

@@ -34,28 +34,19 @@ from __future__ import annotations
 
 import logging
 import os
-import sys
 
-from contrastalign.cli import split_args
+from contrastalign.cli import tool_args
 from contrastalign.config.compose import ConfigError
 from contrastalign.logs import echo
 
 OWN_ARGS = {"checkpoint": None, "out": None, "split": "val", "results_json": None, "run_dir": None}
 
 
-def parse_args(argv: list[str]) -> tuple[dict, list[str]]:
-    return split_args(argv, OWN_ARGS)
-
-
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if any(a in ("-h", "--help") for a in argv):
-        print(__doc__)
-        return 0
-    own, overrides = parse_args(argv)
-    if not own["checkpoint"]:
-        print("contrastalign-eval: checkpoint=PATH is required (see --help)", file=sys.stderr)
-        return 2
+    parsed = tool_args(argv, __doc__, OWN_ARGS, "contrastalign-eval", required="checkpoint")
+    if isinstance(parsed, int):
+        return parsed
+    own, overrides = parsed
     from contrastalign.engine.checkpoint import CheckpointError
     from contrastalign.engine.eval_job import evaluate_checkpoint
 

@@ -22,26 +22,18 @@ from __future__ import annotations
 
 import sys
 
-from contrastalign.cli import split_args
+from contrastalign.cli import tool_args
 from contrastalign.config.compose import ConfigError
 
 OWN_ARGS = {"checkpoint": None, "out": None, "run_dir": None, "split": "val", "radius": "2.0"}
 PROG = "contrastalign-matches"
 
 
-def parse_args(argv: list[str]) -> tuple[dict, list[str]]:
-    return split_args(argv, OWN_ARGS)
-
-
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if any(a in ("-h", "--help") for a in argv):
-        print(__doc__)
-        return 0
-    own, overrides = parse_args(argv)
-    if not own["checkpoint"]:
-        print(f"{PROG}: checkpoint=PATH is required (see --help)", file=sys.stderr)
-        return 2
+    parsed = tool_args(argv, __doc__, OWN_ARGS, PROG, required="checkpoint")
+    if isinstance(parsed, int):
+        return parsed
+    own, overrides = parsed
     from contrastalign.engine.checkpoint import CheckpointError
     from contrastalign.engine.eval_job import match_statistics
     from contrastalign.evaluation.matches import format_match_table

@@ -19,7 +19,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from contrastalign.cli import split_args
+from contrastalign.cli import tool_args
 from contrastalign.config.compose import ConfigError, compose_config
 
 OWN_ARGS = {"results_json": None, "split": "val", "out": None}
@@ -52,14 +52,10 @@ def score(results_json: str, overrides: list[str], split: str = "val", out: str 
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if any(a in ("-h", "--help") for a in argv):
-        print(__doc__)
-        return 0
-    own, overrides = split_args(argv, OWN_ARGS)
-    if not own["results_json"]:
-        print(f"{PROG}: results_json=PATH is required (see --help)", file=sys.stderr)
-        return 2
+    parsed = tool_args(argv, __doc__, OWN_ARGS, PROG, required="results_json")
+    if isinstance(parsed, int):
+        return parsed
+    own, overrides = parsed
     from contrastalign.evaluation.metrics import MetricInputError
     from contrastalign.evaluation.nuscenes_results import ResultsFormatError
 

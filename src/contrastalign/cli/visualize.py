@@ -13,22 +13,17 @@ import sys
 
 from tqdm import tqdm
 
-from contrastalign.cli import split_args
+from contrastalign.cli import tool_args
 from contrastalign.config.compose import ConfigError, compose_config
 
 OWN_ARGS = {"n": "4", "out": "viz.rrd", "split": "val"}
 
 
-def parse_args(argv: list[str]) -> tuple[dict, list[str]]:
-    return split_args(argv, OWN_ARGS)
-
-
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if any(a in ("-h", "--help") for a in argv):
-        print(__doc__)
-        return 0
-    own, overrides = parse_args(argv)
+    parsed = tool_args(argv, __doc__, OWN_ARGS, "contrastalign-viz")
+    if isinstance(parsed, int):
+        return parsed
+    own, overrides = parsed
     try:
         n = int(own["n"])
     except ValueError:
