@@ -48,8 +48,8 @@ from _common import RESULTS, finish_context, machine, run_context, write_json  #
 
 from contrastalign.config.compose import compose_config  # noqa: E402
 from contrastalign.data.dataset import build_dataset  # noqa: E402
+from contrastalign.engine.build import build_optimizer  # noqa: E402
 from contrastalign.engine.hooks import Hook, LoggingHook, ProgressHook  # noqa: E402
-from contrastalign.engine.optim import build_optimizer, build_scheduler  # noqa: E402
 from contrastalign.engine.run import autocast_dtype, loader_kwargs, seed_everything  # noqa: E402
 from contrastalign.engine.trainer import ResumableSampler, Trainer  # noqa: E402
 from contrastalign.models.detector import build_detector  # noqa: E402
@@ -83,15 +83,7 @@ def build(cfg):
     seed_everything(int(cfg.seed))
     dataset = build_dataset(cfg, "train")
     model = build_detector(cfg)
-    optimizer = build_optimizer(model, float(cfg.trainer.lr), float(cfg.trainer.weight_decay))
-    scheduler = build_scheduler(
-        optimizer,
-        float(cfg.trainer.lr),
-        int(cfg.trainer.max_steps),
-        float(cfg.trainer.pct_start),
-        float(cfg.trainer.div_factor),
-        float(cfg.trainer.final_div_factor),
-    )
+    optimizer, scheduler = build_optimizer(cfg, model)  # what contrastalign-train builds
     sampler = ResumableSampler(dataset, 1, 0, shuffle=True, seed=int(cfg.seed))
     kw = loader_kwargs(int(cfg.trainer.batch_size), int(cfg.trainer.num_workers), torch.device("cpu"))
     return dataset, model, optimizer, scheduler, sampler, kw

@@ -25,6 +25,7 @@ from contrastalign.data.misalign import Corrupt, NoiseSetting
 from contrastalign.data.source import TemporalLagUnavailable
 from contrastalign.data.workers import worker_context
 from contrastalign.engine import distributed as dist_utils
+from contrastalign.engine.hooks import sample_frame
 from contrastalign.evaluation.bootstrap import match_table
 from contrastalign.evaluation.metrics import SampleGroundTruth, SamplePredictions
 from contrastalign.evaluation.robustness import add_rce, evaluate_setting
@@ -60,32 +61,24 @@ def _pred_dict(det) -> dict:
 def eval_frame(batch: Batch, i: int, det: dict, aux: dict, setting: str) -> dict:
     """The ``viz.logger.EvalFrame`` of sample ``i`` of a batch."""
     imgs = (batch.images[i].permute(0, 2, 3, 1).clamp(0, 1) * 255).round().to(torch.uint8).cpu().numpy()
-    n = int(batch.points_mask[i].sum())
-    frame = {
-        "points": batch.points[i, :n].cpu().numpy(),
-        "images": imgs,
-        "intrinsics": batch.intrinsics[i].cpu().numpy(),
-        "cam2lidar": batch.cam2lidar[i].cpu().numpy(),
-        "post_rot": batch.post_rot[i].cpu().numpy(),
-        "post_trans": batch.post_trans[i].cpu().numpy(),
-        "lidar_aug": batch.lidar_aug[i].cpu().numpy(),
-        "gt_boxes": batch.meta[i]["boxes"],
-        "gt_labels": batch.meta[i]["labels"],
-        "pred_boxes": det["boxes"],
-        "pred_scores": det["scores"],
-        "pred_labels": det["labels"],
-        "setting": setting,
-        "timestamp": int(batch.meta[i]["timestamp"]),
-        "bev": {
-            k: aux[k][i].detach().float().cpu().numpy()
-            for k in ("camera", "lidar", "fused", "heatmap")
-            if aux.get(k) is not None
-        },
-    }
-    viz = aux.get("viz") or {}
-    if "instances" in viz and i < len(viz["instances"]):
-        frame["instances"] = viz["instances"][i]
-    return frame
+    return sample_frame(
+        batch,
+        i,
+        aux,
+        images=imgs,
+        intrinsics=batch.intrinsics[i].cpu().numpy(),
+        cam2lidar=batch.cam2lidar[i].cpu().numpy(),
+        post_rot=batch.post_rot[i].cpu().numpy(),
+        post_trans=batch.post_trans[i].cpu().numpy(),
+        lidar_aug=batch.lidar_aug[i].cpu().numpy(),
+        gt_boxes=batch.meta[i]["boxes"],
+        gt_labels=batch.meta[i]["labels"],
+        pred_boxes=det["boxes"],
+        pred_scores=det["scores"],
+        pred_labels=det["labels"],
+        setting=setting,
+        timestamp=int(batch.meta[i]["timestamp"]),
+    )
 
 
 @torch.no_grad()

@@ -32,6 +32,7 @@ __all__ = [
     "ProgressHook",
     "TrainVizHook",
     "train_frame",
+    "sample_frame",
 ]
 
 
@@ -269,12 +270,25 @@ def train_frame(batch, i: int, aux: dict) -> dict:
     augmented LiDAR frame): ``points`` (N, 5), ``gt_boxes`` (M, 9), ``gt_labels`` (M,),
     ``gt_counterparts`` (M, 3), ``bev`` name -> (C, H, W) (camera, lidar, fused, heatmap, those the
     model has) and ``instances`` (the fusion's viz entry for this sample, if it has one)."""
+    return sample_frame(
+        batch,
+        i,
+        aux,
+        gt_boxes=batch.gt_boxes[i].cpu().numpy(),
+        gt_labels=batch.gt_labels[i].cpu().numpy(),
+        gt_counterparts=batch.counterparts(i).cpu().numpy(),
+    )
+
+
+def sample_frame(batch, i: int, aux: dict, **fields) -> dict:
+    """What every logged frame of sample ``i`` holds (NumPy): its real ``points`` (N, 5), the
+    model's ``bev`` maps (camera, lidar, fused, heatmap: those it has) and ``instances`` (the
+    fusion's viz entry, if any); plus ``fields``. ``train_frame`` and the evaluation's
+    ``engine/evaluate.py:eval_frame`` add their own."""
     n = int(batch.points_mask[i].sum())
     frame = {
         "points": batch.points[i, :n].cpu().numpy(),
-        "gt_boxes": batch.gt_boxes[i].cpu().numpy(),
-        "gt_labels": batch.gt_labels[i].cpu().numpy(),
-        "gt_counterparts": batch.counterparts(i).cpu().numpy(),
+        **fields,
         "bev": {
             k: aux[k][i].detach().float().cpu().numpy()
             for k in ("camera", "lidar", "fused", "heatmap")

@@ -18,7 +18,7 @@ import torch
 from torch import nn
 
 from contrastalign.data.collate import Batch
-from contrastalign.models.camera.lss import LSSTransform, project_points
+from contrastalign.models.camera.lss import LSSTransform, project_batch_points
 
 __all__ = ["DepthLSSTransform", "sparse_depth_image", "image_pixel_index", "dtransform_strides"]
 
@@ -137,15 +137,7 @@ class DepthLSSTransform(LSSTransform):
 
     def depth_inputs(self, batch: Batch, img_hw: tuple[int, int]) -> torch.Tensor:
         """(B*6, depth_in_channels, H_img, W_img) inputs of the depth branch: the sparse depth image."""
-        uv, depth, in_front = project_points(
-            batch.points[..., :3],
-            batch.intrinsics,
-            batch.cam2lidar,
-            batch.post_rot,
-            batch.post_trans,
-            batch.lidar_aug,
-        )
-        valid = in_front & batch.points_mask[:, None, :]
+        uv, depth, valid = project_batch_points(batch)
         return sparse_depth_image(uv, depth, valid, img_hw)
 
     def depth_and_context(self, x: torch.Tensor, batch: Batch) -> torch.Tensor:

@@ -49,7 +49,7 @@ from contrastalign.models.camera.depth_lss import (
     dtransform_strides,
     image_pixel_index,
 )
-from contrastalign.models.camera.lss import project_points
+from contrastalign.models.camera.lss import project_batch_points
 
 __all__ = [
     "GraphDepthLSSTransform",
@@ -306,13 +306,5 @@ class GraphDepthLSSTransform(DepthLSSTransform):
 
     def depth_inputs(self, batch: Batch, img_hw: tuple[int, int]) -> torch.Tensor:
         """(B*6, 1 + k, H_img, W_img): point depth and its k neighbours' depths (module docstring)."""
-        uv, depth, in_front = project_points(
-            batch.points[..., :3],
-            batch.intrinsics,
-            batch.cam2lidar,
-            batch.post_rot,
-            batch.post_trans,
-            batch.lidar_aug,
-        )
-        valid = in_front & batch.points_mask[:, None, :]
+        uv, depth, valid = project_batch_points(batch)
         return neighbour_depth_image(uv, depth, valid, img_hw, self.k, backend=self.knn_backend)

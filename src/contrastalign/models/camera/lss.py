@@ -42,6 +42,7 @@ __all__ = [
     "make_frustum",
     "frustum_to_lidar",
     "project_points",
+    "project_batch_points",
     "bev_output_convs",
     "BEV_POOL_CHOICES",
 ]
@@ -151,6 +152,21 @@ def project_points(
     )
     uv = (uv1 @ post_rot.transpose(-1, -2) + post_trans.reshape(B, N, 1, 3))[..., :2]
     return uv, depth, in_front
+
+
+def project_batch_points(batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``project_points`` of a batch's LiDAR points into its cameras: ``(uv (B, 6, P, 2),
+    depth (B, 6, P), valid (B, 6, P))``, valid = in front of the camera and a real point (not
+    padding). The depth supervision and the depth branches' inputs all start from it."""
+    uv, depth, in_front = project_points(
+        batch.points[..., :3],
+        batch.intrinsics,
+        batch.cam2lidar,
+        batch.post_rot,
+        batch.post_trans,
+        batch.lidar_aug,
+    )
+    return uv, depth, in_front & batch.points_mask[:, None, :]
 
 
 def bev_output_convs(in_channels: int, out_channels: int, downsample: int) -> nn.Module:
@@ -371,14 +387,6 @@ class LSSTransform(nn.Module):
 
     def depth_loss(self, depth: torch.Tensor, batch: Batch, feature_hw: tuple[int, int]) -> torch.Tensor:
         """BCE of (B*6, D, h, w) depth probabilities against LiDAR one-hot bins (unweighted)."""
-        uv, d, in_front = project_points(
-            batch.points[..., :3],
-            batch.intrinsics,
-            batch.cam2lidar,
-            batch.post_rot,
-            batch.post_trans,
-            batch.lidar_aug,
-        )
-        valid = in_front & batch.points_mask[:, None, :]
+        uv, d, valid = project_batch_points(batch)
         target = depth_targets(uv, d, valid, batch.image_size, feature_hw, self.dbound)
         return depth_bce_loss(depth, target)
