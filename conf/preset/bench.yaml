@@ -7,7 +7,7 @@ defaults:
   - _self_
 
 # The world is made harder for the LiDAR and class-balanced, so that the camera can matter
-# (issue 7; tuned on data.seed=100, docs/tuning-log.md "Tuning"): 16 beams instead of the
+# (issue 7; tuned on data.seed=100, results/tuning-log.md "Tuning"): 16 beams instead of the
 # HDL-32E's 32, distant dark surfaces fading sooner, and every class equally frequent (the
 # paper resamples nuScenes with CBGS, class-balanced grouping and sampling, to the same end).
 data:
