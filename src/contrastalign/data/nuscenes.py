@@ -12,6 +12,9 @@ Every keyframe becomes a ``Sample`` in the LiDAR (LIDAR_TOP) frame of that keyfr
   each camera is taken at its own timestamp, with its own ego pose.
 - ``boxes`` converted from the global frame with ``geometry.boxes.nusc_to_lidar``; velocity
   from the prev/next annotations of the same instance, as the devkit's ``box_velocity``.
+- ``ego_times`` / ``ego_poses``: the ego_pose records of the LIDAR_TOP keyframe and of its
+  ``prev`` chain back ``max_lag_s`` seconds, plus those of the 6 keyframe cameras, sorted by
+  time, one per timestamp (``data/ego_motion.py`` turns them into the LiDAR frame's motion).
 
 Frames: ``T_a2b`` maps frame-a points to frame b (``geometry/transforms.py``). The tables are
 loaded once and indexed by token, so walking a sensor's ``prev`` chain (for sweeps and for
@@ -332,6 +335,8 @@ class NuScenesSource:
             frame) are the ego vehicle's own returns and are dropped (mmdet3d: 1.0 m).
         velocity_max_time_diff_s: the devkit's ``box_velocity(max_time_diff=1.5)``.
         lag_tolerance_s: ``lagged`` needs a frame within this of ``t - lag_s``.
+        max_lag_s: how far back (s) the ego poses a ``Sample`` carries reach along the
+            LIDAR_TOP ``prev`` chain (``Sample.ego_times``; 20 Hz with sweeps).
         missing_scenes: ``"error"`` if a name in ``scenes`` is not in the scene table,
             ``"ignore"`` to keep those present (an official split over a partial download);
             none present is always an error.
@@ -350,6 +355,7 @@ class NuScenesSource:
         velocity_max_time_diff_s: float = 1.5,
         lag_tolerance_s: float = 0.05,
         missing_scenes: str = "error",
+        max_lag_s: float = 1.0,
     ):
         if int(num_sweeps) < 0:
             raise ValueError(f"num_sweeps must be >= 0, got {num_sweeps}")
@@ -366,6 +372,9 @@ class NuScenesSource:
         self.sweep_remove_close_m = float(sweep_remove_close_m)
         self.velocity_max_time_diff_s = float(velocity_max_time_diff_s)
         self.lag_tolerance_s = float(lag_tolerance_s)
+        if not (np.isfinite(max_lag_s) and max_lag_s >= 0):
+            raise ValueError(f"max_lag_s must be a finite number >= 0, got {max_lag_s}")
+        self.max_lag_s = float(max_lag_s)
         if missing_scenes not in ("error", "ignore"):
             raise ValueError(f"missing_scenes must be 'error' or 'ignore', got {missing_scenes!r}")
         self._t = _Tables(self.root, self.version)
@@ -499,7 +508,9 @@ class NuScenesSource:
 
         Raises ``TemporalLagUnavailable`` if a sensor has no frame within
         ``lag_tolerance_s`` of the target time. A lagged camera's ``counterparts`` are NaN
-        (unknown: camera sweeps carry no annotations).
+        (unknown: camera sweeps carry no annotations), and its ``true_cam_lag_s`` records the
+        truth (``true_camera_lag_s``). The ego poses stay the keyframe's: those of the
+        cameras at the times ``cam_timestamps`` states, so they do not reveal the lag.
         """
         chosen = self.lagged_sample_data(index, lag_s, modality)
         s = self._sample(index)
@@ -514,7 +525,12 @@ class NuScenesSource:
         else:
             points = self._lidar_points(lidar_sd, lidar2ego, ego2global)
             images, valid = self._images([self._t.get("sample_data", chosen[c]) for c in CAMERAS], s)
-        out = self._build(s, lidar_sd, lidar2ego, ego2global, points, cam_sds, images, valid)
+        true_lag = None
+        if modality == "camera":
+            true_lag = self._camera_lag_s(cam_sds, [self._t.get("sample_data", chosen[c]) for c in CAMERAS])
+        out = self._build(
+            s, lidar_sd, lidar2ego, ego2global, points, cam_sds, images, valid, true_cam_lag_s=true_lag
+        )
         if modality == "camera" and lag_s > 0:
             # Camera sweeps are not annotated: where each object stood when the lagged images
             # were taken is unknown (NaN counterparts; diagnostics and losses skip them).
@@ -531,6 +547,22 @@ class NuScenesSource:
         s = self._sample(index)
         channels = (LIDAR_CHANNEL,) if modality == "lidar" else CAMERAS
         return {c: self._closest_earlier(self._keyframe(s, c), lag_s, s) for c in channels}
+
+    def true_camera_lag_s(self, index: int, lag_s: float) -> np.ndarray:
+        """(6,) float64 ``lagged(index, lag_s, "camera").true_cam_lag_s`` without loading any
+        image: per camera, its keyframe timestamp minus that of the frame ``lagged`` picks, in
+        seconds (>= 0; the chosen frame is never later than the keyframe)."""
+        chosen = self.lagged_sample_data(index, lag_s, "camera")
+        s = self._sample(index)
+        key = [self._keyframe(s, c) for c in CAMERAS]
+        return self._camera_lag_s(key, [self._t.get("sample_data", chosen[c]) for c in CAMERAS])
+
+    @staticmethod
+    def _camera_lag_s(key_sds: list[dict], used_sds: list[dict]) -> np.ndarray:
+        """(6,) keyframe camera timestamps minus the timestamps of the frames used, in s."""
+        key = np.array([sd["timestamp"] for sd in key_sds], dtype=np.int64)
+        used = np.array([sd["timestamp"] for sd in used_sds], dtype=np.int64)
+        return (key - used) / 1e6
 
     # ------------------------------------------------------------------ annotations
     def annotations(self, index: int) -> list[NuScenesAnnotation]:
@@ -803,8 +835,32 @@ class NuScenesSource:
             intrinsics[i] = K
         return intrinsics, cam2lidar
 
-    def _build(self, s, lidar_sd, lidar2ego, ego2global, points, cam_sds, images, valid) -> Sample:
+    def _ego_track(self, lidar_sd: dict, cam_sds: list[dict]) -> tuple[np.ndarray, np.ndarray]:
+        """(ego_times (T,) int64 µs, ego_poses (T, 4, 4)): the ego poses of ``lidar_sd`` and of
+        its ``prev`` chain back ``max_lag_s``, and of ``cam_sds``; sorted, one per timestamp
+        (the first met wins: the LiDAR's). Times are the sample_data timestamps, the clock of
+        ``timestamp`` and ``cam_timestamps``."""
+        oldest = lidar_sd["timestamp"] - self.max_lag_s * 1e6
+        chain, cur = [lidar_sd], lidar_sd
+        while cur["prev"]:
+            cur = self._t.get("sample_data", cur["prev"], f"sample_data {cur['token']!r} (prev)")
+            if cur["timestamp"] < oldest:
+                break
+            chain.append(cur)
+        poses: dict[int, np.ndarray] = {}
+        for sd in chain + list(cam_sds):
+            ts = int(sd["timestamp"])
+            if ts not in poses:
+                ref = f"sample_data {sd['token']!r}"
+                poses[ts] = _rigid(self._t.get("ego_pose", sd["ego_pose_token"], ref), "ego_pose")
+        times = sorted(poses)
+        return np.array(times, dtype=np.int64), np.stack([poses[t] for t in times])
+
+    def _build(
+        self, s, lidar_sd, lidar2ego, ego2global, points, cam_sds, images, valid, true_cam_lag_s=None
+    ) -> Sample:
         lidar2global = ego2global @ lidar2ego
+        ego_times, ego_poses = self._ego_track(lidar_sd, cam_sds)
         intrinsics, cam2lidar = self._camera_calibration(s, cam_sds, lidar2global)
         anns = [a for a in self._annotations(s, lidar2global) if a.detection_class is not None]
         scene = self._scene_of_sample[s["token"]]
@@ -831,6 +887,9 @@ class NuScenesSource:
             token=s["token"],
             night="night" in str(scene["description"]).lower(),  # as night()
             image_valid=valid,
+            ego_times=ego_times,
+            ego_poses=ego_poses,
+            true_cam_lag_s=true_cam_lag_s,
         )
 
     def _closest_earlier(self, key_sd: dict, lag_s: float, s: dict) -> str:

@@ -85,6 +85,18 @@ class Sample:
             centre, in the frame of ``boxes`` (``data/misalign.py:camera_counterparts``);
             NaN rows where unknown (e.g. a lagged nuScenes camera). None = at the box
             centres (the camera sees each object where it is). Use ``counterpart_centres``.
+        ego_times: (T,) int64 microseconds (absolute, like ``timestamp``), strictly
+            increasing: the times of ``ego_poses``. None = the only known ego pose is
+            ``ego2global`` at ``timestamp``.
+        ego_poses: (T, 4, 4) float64 ego -> global at each of ``ego_times`` (rigid); given
+            with ``ego_times`` or not at all. What the frame itself carries (synthetic: the
+            ego track at 20 Hz over ``max_lag_s``; nuScenes: the ego_pose table), never the
+            ground truth of a corruption. ``data/ego_motion.py`` turns it into the motion of
+            the keyframe's LiDAR frame (``lidar_motion``, ``camera_lag_correction``).
+        true_cam_lag_s: (6,) float64 how many seconds *earlier* than ``cam_timestamps`` says
+            each camera's images were really captured (a temporal corruption's truth); None
+            = no lag. Ground truth for diagnostics and training targets: the model never
+            reads it.
     """
 
     points: np.ndarray
@@ -111,6 +123,9 @@ class Sample:
     num_radar_pts: np.ndarray | None = None
     true_cam2lidar: np.ndarray | None = None
     counterparts: np.ndarray | None = None
+    ego_times: np.ndarray | None = None
+    ego_poses: np.ndarray | None = None
+    true_cam_lag_s: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self._coerce()
@@ -135,6 +150,19 @@ class Sample:
             self.true_cam2lidar = np.asarray(self.true_cam2lidar, dtype=np.float64)
         if self.counterparts is not None:
             self.counterparts = np.asarray(self.counterparts, dtype=np.float64).reshape(-1, 3)
+        if self.ego_times is not None:
+            times = np.asarray(self.ego_times)
+            if times.dtype.kind == "f" and not np.all(np.isfinite(times) & (times == np.round(times))):
+                self._fail(
+                    "ego_times", "must be whole microseconds (int64); round them before building the Sample"
+                )
+            if times.dtype.kind not in "iuf":
+                self._fail("ego_times", f"has dtype {times.dtype}, expected int64 microseconds")
+            self.ego_times = times.astype(np.int64).reshape(-1)
+        if self.ego_poses is not None:
+            self.ego_poses = np.asarray(self.ego_poses, dtype=np.float64)
+        if self.true_cam_lag_s is not None:
+            self.true_cam_lag_s = np.asarray(self.true_cam_lag_s, dtype=np.float64).reshape(-1)
         self.timestamp = int(self.timestamp)
         self.night = bool(self.night)
 
@@ -185,6 +213,11 @@ class Sample:
             self._shape("true_cam2lidar", (n_cam, 4, 4))
             if not np.all(np.isfinite(self.true_cam2lidar)):
                 self._fail("true_cam2lidar", "has non-finite entries")
+        self._validate_ego_motion()
+        if self.true_cam_lag_s is not None:
+            self._shape("true_cam_lag_s", (n_cam,))
+            if not np.all(np.isfinite(self.true_cam_lag_s)):
+                self._fail("true_cam_lag_s", "has non-finite entries")
         m = len(self.boxes)
         if self.counterparts is not None and len(self.counterparts) != m:
             self._fail("counterparts", f"has length {len(self.counterparts)}, expected {m} (one per box)")
@@ -197,6 +230,32 @@ class Sample:
                 self._fail(name, f"has length {len(getattr(self, name))}, expected {m} (one per box)")
         if m and (self.labels.min() < 0 or self.labels.max() >= len(CLASSES)):
             self._fail("labels", f"must lie in [0, {len(CLASSES)})")
+
+    def _validate_ego_motion(self) -> None:
+        if self.ego_times is None and self.ego_poses is None:
+            return
+        if self.ego_times is None or self.ego_poses is None:
+            given, missing = (
+                ("ego_poses", "ego_times") if self.ego_times is None else ("ego_times", "ego_poses")
+            )
+            self._fail(missing, f"is None but '{given}' is set; give both (or neither)")
+        n = len(self.ego_times)
+        if n == 0:
+            self._fail("ego_times", "is empty; use None for no ego trajectory")
+        if np.any(np.diff(self.ego_times) <= 0):
+            self._fail("ego_times", "must be strictly increasing; sort them and drop duplicate times")
+        self._shape("ego_poses", (n, 4, 4))
+        P = self.ego_poses
+        if not np.all(np.isfinite(P)):
+            self._fail("ego_poses", "has non-finite entries")
+        R = P[:, :3, :3]
+        ortho = np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)).max(initial=0.0)
+        if (
+            ortho > 1e-6
+            or np.any(np.linalg.det(R) <= 0)
+            or np.abs(P[:, 3] - [0.0, 0.0, 0.0, 1.0]).max(initial=0.0) > 0
+        ):
+            self._fail("ego_poses", "must be rigid transforms (orthonormal rotation, last row 0 0 0 1)")
 
     # ------------------------------------------------------------------ API
     @property

@@ -26,6 +26,8 @@ __all__ = [
     "matrix_to_yaw",
     "project_to_image",
     "check_invertible",
+    "so3_exp",
+    "so3_log",
 ]
 
 
@@ -163,3 +165,37 @@ def check_invertible(M: np.ndarray, what: str, tol: float = 1e-9) -> None:
     scale = float(np.abs(M).max()) ** M.shape[-1] if M.size else 1.0
     if abs(det) <= tol * max(scale, 1e-300):
         raise ValueError(f"{what} is not invertible (det={det:.3g}); check the calibration it came from")
+
+
+# Below this angle (rad) the series forms of exp/log are used (no division by ~0).
+_SMALL_ANGLE = 1e-6
+
+
+def so3_log(R: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) -> rotation vectors (..., 3) (axis · angle, angle in [0, π]).
+
+    Through the unit quaternion (Shepperd's method, ``geometry.transforms.matrix_to_quat``),
+    which stays accurate near 0 and near π, unlike the trace formula."""
+    q = matrix_to_quat(R)  # (..., 4) (w, x, y, z), w >= 0
+    w, v = q[..., 0], q[..., 1:]
+    n = np.linalg.norm(v, axis=-1)
+    # angle = 2 atan2(|v|, w); rotvec = v / |v| * angle, whose limit at |v| -> 0 is 2 v / w.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        factor = np.where(n > 0.5 * _SMALL_ANGLE, 2.0 * np.arctan2(n, w) / n, 2.0 / w)
+    return v * factor[..., None]
+
+
+def so3_exp(rotvec: np.ndarray) -> np.ndarray:
+    """Rotation vectors (..., 3) -> rotation matrices (..., 3, 3) (Rodrigues)."""
+    w = np.asarray(rotvec, dtype=np.float64)
+    th2 = np.sum(w * w, axis=-1)
+    th = np.sqrt(th2)
+    small = th < _SMALL_ANGLE
+    th_safe = np.where(small, 1.0, th)
+    a = np.where(small, 1.0 - th2 / 6.0, np.sin(th_safe) / th_safe)
+    # (1 - cos θ) / θ² written as 2 sin²(θ/2) / θ², which keeps its precision at small θ.
+    b = np.where(small, 0.5 - th2 / 24.0, 0.5 * (np.sin(0.5 * th_safe) / (0.5 * th_safe)) ** 2)
+    K = np.zeros((*w.shape[:-1], 3, 3))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
+    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = w[..., 2], -w[..., 1], w[..., 0]
+    return np.eye(3) + a[..., None, None] * K + b[..., None, None] * (K @ K)

@@ -6,7 +6,13 @@ scene)``, the sensor noise from ``(seed, split, index)``. ``lagged`` re-renders 
 at ``t - lag_s`` (objects and the ego moved; the points are in the LiDAR frame *at that time*,
 as the sensor captured them) and keeps the keyframe's boxes, labels, ``num_lidar_pts`` and
 calibration, and its ``timestamp``/``cam_timestamps``: the model is told nothing, which is the
-corruption (as in the nuScenes reader).
+corruption (as in the nuScenes reader). A lagged camera records the truth in
+``true_cam_lag_s`` (the model never reads it).
+
+Every sample carries the ego's own motion (``ego_times`` / ``ego_poses``: the scene's
+closed-form ego poses at 20 Hz over ``[t - max_lag_s, t]``, ``SyntheticWorld.ego_track``).
+Like a lagged camera's ``counterparts`` and ``true_cam_lag_s``, these are computed after the
+cache, never stored in it, so cache files stay valid (no ``GENERATOR_VERSION`` bump).
 """
 
 from __future__ import annotations
@@ -143,6 +149,16 @@ class SyntheticSource:
     # ------------------------------------------------------------------ SampleSource
     def __getitem__(self, index: int) -> Sample:
         i = self._check(index)
+        return self._keyframe(i).replace(**self._ego_motion(i))
+
+    def _ego_motion(self, i: int) -> dict[str, np.ndarray]:
+        """``ego_times`` / ``ego_poses`` of sample ``i`` (computed, not cached)."""
+        _, frame = self.locate(i)
+        times, poses = self.world.ego_track(self.scene_of(i), frame)
+        return {"ego_times": times, "ego_poses": poses}
+
+    def _keyframe(self, i: int) -> Sample:
+        """Sample ``i`` as rendered and cached: without the fields computed after the cache."""
 
         def make() -> Sample:
             _, frame = self.locate(i)
@@ -168,14 +184,17 @@ class SyntheticSource:
 
     def lagged(self, index: int, lag_s: float, modality: Modality) -> Sample:
         """Keyframe ``index`` with ``modality`` ("camera" or "lidar") captured ``lag_s`` seconds
-        earlier; boxes, labels, ``num_lidar_pts``, calibration and timestamps are the keyframe's."""
+        earlier; boxes, labels, ``num_lidar_pts``, calibration, timestamps and the ego poses are
+        the keyframe's. A lagged camera sets ``true_cam_lag_s`` (all six: the lag rendered, to
+        the µs) and ``counterparts``; ``lag_s = 0`` is ``self[index]``."""
         if modality not in ("camera", "lidar"):
             raise ValueError(f"modality must be 'camera' or 'lidar', got {modality!r}")
         i = self._check(index)
         lag_us = self._lag_us(lag_s)
         if lag_us == 0:
             return self[i]
-        base = self[i]
+        # What is cached is the render; the fields computed after the cache are added below.
+        base = self._keyframe(i)
 
         def make() -> Sample:
             scene = self.scene_of(i)
@@ -192,10 +211,12 @@ class SyntheticSource:
             out = make()
         else:
             out = self.cache.get_or_create(self.cache.path(self.split, i, f"lag-{modality}-{lag_us}"), make)
+        # Computed, not cached: cache files written before these fields existed stay valid.
+        extra = self._ego_motion(i)
         if modality == "camera":
-            # Computed, not cached: cache files written before counterparts existed stay valid.
-            out = out.replace(counterparts=self.lagged_centres(i, lag_s, base.instance_ids))
-        return out
+            extra["counterparts"] = self.lagged_centres(i, lag_s, base.instance_ids)
+            extra["true_cam_lag_s"] = np.full(len(base.cam_names), lag_us / 1e6)
+        return out.replace(**extra)
 
     def lagged_centres(self, index: int, lag_s: float, instance_ids: np.ndarray | None = None) -> np.ndarray:
         """(M, 3) where the GT objects of sample ``index`` stood ``lag_s`` seconds earlier, in

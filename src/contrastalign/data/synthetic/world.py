@@ -3,7 +3,9 @@
 ``SyntheticWorld`` ties the parts together. ``scene(seed, split, i)`` draws scene i of a split
 (train and val scenes come from different keys, so they never coincide); ``render(scene, t,
 noise_key)`` renders the LiDAR and/or the cameras at time t; ``sample(scene, frame, ...)``
-builds the ``Sample`` of a keyframe with nuScenes-style ground truth in the LiDAR frame.
+builds the ``Sample`` of a keyframe with nuScenes-style ground truth in the LiDAR frame;
+``ego_track(scene, frame)`` gives the ego poses a ``Sample`` carries (``Sample.ego_times`` /
+``ego_poses``), which sources add after their cache.
 """
 
 from __future__ import annotations
@@ -30,6 +32,8 @@ __all__ = ["SyntheticWorld", "FrameRender", "GroundTruth", "count_box_points"]
 _EPOCH_US = 1_600_000_000_000_000
 _SCENE_SPACING_US = 1_000_000_000
 _INSTANCES_PER_SCENE = 100_000
+# Ego poses a Sample carries: at nuScenes' LIDAR_TOP rate, as its 20 Hz sweeps' ego poses give.
+EGO_POSE_RATE_HZ = 20.0
 
 
 @dataclass
@@ -171,6 +175,12 @@ class SyntheticWorld:
             night=scene.night,
         )
         return sample, fr
+
+    def ego_track(self, scene: Scene, frame: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(ego_times, ego_poses)`` of keyframe ``frame``: the scene's closed-form ego poses at
+        20 Hz (nuScenes' LIDAR_TOP rate) over ``[t - max_lag_s, t]``, as a ``Sample`` carries them.
+        Not part of ``sample()``: sources add it after their cache (``SyntheticSource``)."""
+        return scene.ego_track(scene.keyframe_time(frame), self.cfg.max_lag_s, EGO_POSE_RATE_HZ)
 
     @staticmethod
     def token(seed: int, split: str, index: int) -> str:
