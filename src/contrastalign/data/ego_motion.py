@@ -49,6 +49,7 @@ __all__ = [
     "camera_lag_correction",
 ]
 
+
 def interpolate_poses(times: np.ndarray, poses: np.ndarray, t: np.ndarray | float) -> np.ndarray:
     """Rigid poses (T, 4, 4) at ``times`` (T,) -> the poses at ``t`` (any shape) -> (*t.shape, 4, 4).
 
