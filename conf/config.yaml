@@ -8,6 +8,8 @@ defaults:
   - lidar: pillars
   - fusion: concat
   - head: transfusion
+  # Sensor-level alignment, the detector's first stage: none | edges (models/align/).
+  - align: none
   - noise: clean
   - trainer: default
   - logger: default

@@ -28,6 +28,7 @@ __all__ = [
     "Modality",
     "Oracle",
     "MisalignMode",
+    "AlignShare",
 ]
 
 
@@ -146,3 +147,12 @@ class MisalignMode(Choice):
 
     rigid = "rigid"
     graphbev_code = "graphbev_code"
+
+
+class AlignShare(Choice):
+    """``align.share`` (models/align/edges.py): one correction for all cameras, one per camera,
+    or ``auto`` (shared, then per camera unless the told calibration proves a shared error)."""
+
+    auto = "auto"
+    shared = "shared"
+    per_camera = "per_camera"

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
+from contrastalign.config.align import EdgeAlignConfig
 from contrastalign.config.backbone import BackboneConfig, SwinTBackboneConfig, TinyBackboneConfig
 from contrastalign.config.data import AugmentConfig, NuScenesDataConfig, SyntheticDataConfig
 from contrastalign.config.eval import EvalConfig
@@ -277,6 +278,20 @@ RANGES: dict[type, dict[str, Range]] = {
     },
     CenterPointHeadConfig: {
         "num_peaks": COUNT,
+    },
+    EdgeAlignConfig: {
+        "max_lag_s": at_least(0, "the largest camera lag searched (s)"),
+        "lag_step_s": positive("the lag grid's step (s)"),
+        "translation_range_m": at_least(0, "the shared translation grid's half-width (m)"),
+        "rotation_range_deg": Range(0, 90, why="the shared rotation grid's half-width (degrees)"),
+        "edge_keep": Range(0, 1, lo_open=True, why="the share of pixels kept as image edges"),
+        "blur": at_least(0, "a Gaussian blur of the image edges (px)"),
+        "max_width": at_least(16, "the widest image processed at full size (px)"),
+        "margin": at_least(0, "the relative score gain a spatial correction needs"),
+        "min_gain": at_least(0, "the absolute score gain a correction needs"),
+        "lag_margin": at_least(0, "the relative score gain a camera lag needs"),
+        "aligned_rate": unit("the told share of edge points on edges above which no wide search runs"),
+        "min_features": COUNT,
     },
     NoiseConfig: {
         "severity": Range(1, 5, why="a benchmark severity"),

@@ -59,6 +59,7 @@ class Config:
     lidar: Any = None
     fusion: Any = None
     head: Any = None
+    align: Any = None
     noise: Any = None
     trainer: Any = None
     logger: Any = None

@@ -48,6 +48,7 @@ __all__ = [
     "TEMPORAL_SWEEPS",
     "SWEEP_HZ",
     "projected_displacement",
+    "calibration_displacement",
     "camera_counterparts",
     "TRAIN_MISALIGN_MODES",
 ]
@@ -411,13 +412,24 @@ def projected_displacement(sample: Sample, setting: NoiseSetting, max_depth: flo
     ``docs/evaluation.md`` lists its median per preset.
     """
     corrupted = perturb_cam2lidar(sample.cam2lidar, setting, sample.token)
+    return calibration_displacement(sample, corrupted, sample.cam2lidar, max_depth)
+
+
+def calibration_displacement(
+    sample: Sample, cam2lidar: np.ndarray, reference: np.ndarray, max_depth: float = 80.0
+) -> np.ndarray:
+    """(P,) pixel distances between the sample's LiDAR points projected with ``cam2lidar`` and
+    with ``reference`` (both (6, 4, 4), any 3x3 blocks), over every (point, camera) pair in front
+    of the camera (0.5 m < depth < ``max_depth``) and inside the image under both
+    (``projected_displacement``'s measure, for any two calibrations: e.g. an estimate against
+    the truth)."""
     H, W = sample.image_size
     pts = np.c_[sample.points[:, :3].astype(np.float64), np.ones(len(sample.points))]
     pts = pts @ np.linalg.inv(sample.lidar_aug).T
     out = []
     for c in range(len(sample.cam_names)):
         uv = []
-        for T in (sample.cam2lidar[c], corrupted[c]):
+        for T in (reference[c], cam2lidar[c]):
             cam = pts @ np.linalg.inv(T).T
             p = cam[:, :3] @ sample.intrinsics[c].T
             z = p[:, 2]

@@ -59,9 +59,12 @@ RESUME_KEYS = (
 # (``checkpoint_config``): the data and the evaluation (``data.*``, ``eval.*``, the ``data=`` and
 # ``noise=`` options and ``noise.*``), the model keys that act at inference only and leave the
 # weights alone (ContrastAlign's retrieval threshold, the recording's score filter, the oracle),
-# and where it runs. Anything else would evaluate another model than the one trained.
-EVAL_SECTIONS = ("data", "eval", "noise")
-EVAL_GROUPS = ("data", "noise")
+# and where it runs, and the alignment stage (``align=``/``align.*``: it has no weights of the
+# detector's and acts before it). Anything else would evaluate another model than the one trained.
+EVAL_SECTIONS = ("data", "eval", "noise", "align")
+EVAL_GROUPS = ("data", "noise", "align")
+# A checkpoint written before the alignment stage existed ran without one.
+NO_ALIGN = {"_target_": "contrastalign.models.align.stage.NoAlign"}
 INFERENCE_KEYS = (
     "fusion.match_threshold",
     "fusion.viz_score_threshold",
@@ -246,6 +249,7 @@ def checkpoint_config(state: dict, checkpoint: str, overrides: Sequence[str]) ->
             UserWarning,
             stacklevel=2,
         )
+    stored.setdefault("align", dict(NO_ALIGN))
     cfg = OmegaConf.create(stored)
     try:
         parsed = OverridesParser.create().parse_overrides(list(overrides))

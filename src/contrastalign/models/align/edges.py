@@ -1,0 +1,377 @@
+"""``EdgeAligner``: a targetless estimate of each frame's calibration error and camera time
+offset, from the frame's own LiDAR and images, needing no training (NumPy).
+
+In the spirit of Levinson & Thrun (RSS 2013): a candidate calibration scores how well the
+frame's LiDAR edges (depth discontinuities and reflectivity steps along the rings,
+``features.lidar_edges``) fall on image edges (``scorer.EdgeScorer``). The search, per frame:
+
+1. **Structure** (``structure.classify_told``). A told rotation block that is not a rotation
+   carries ``entries`` noise: shared by the six cameras (``graphbev_code``), its rotation is
+   recovered exactly from the told matrices; per camera (``dong2023``), the nearest rotation
+   removes most of it. Rigid told blocks say nothing.
+2. **Camera time offset.** If the frame carries the ego's motion, a lag in ``[0, max_lag_s]``
+   moves every camera by the ego motion between its timestamp and that much earlier
+   (``data/ego_motion.py``); a grid then a compass search over the lag, kept if it wins.
+3. **One correction shared by the cameras**: the told error of ``graphbev_code`` and of the
+   training augmentation. A coarse grid over the translation (``translation_range_m``) and,
+   unless the structure fixed it, the rotation (``rotation_range_deg``), then compass searches
+   from the best local maxima, coarse (blurred edges, wide kernel) to fine.
+4. **One correction per camera** on top: the error of ``dong2023`` and of the continuous
+   preset. Skipped in ``share=auto`` when step 1 found a shared ``entries`` error (the shared
+   model is then known to hold), skipped with ``share=shared``; ``share=per_camera`` skips 3.
+
+Every image-based step is **accepted only if it beats what it started from by a margin**
+(``margin`` relative, ``min_gain`` absolute, on the fine score), and a camera whose final score
+is below its told calibration's is returned as told: a correct calibration is never made worse
+by the search. Cameras without usable evidence (no image, a black or NaN image, too few LiDAR
+edge points in view) keep the told calibration with confidence 0 and a warning.
+
+Distances are in image pixels scaled by ``unit``: 1 at the bench image size; on larger images
+the LiDAR's azimuth step spans more pixels and every kernel and step grows with it.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+import warnings
+from collections.abc import Sequence
+
+import numpy as np
+
+from contrastalign.config.choices import AlignShare
+from contrastalign.data.ego_motion import interpolate_poses
+from contrastalign.models.align.features import grey, image_edges, lidar_edges
+from contrastalign.models.align.params import apply_correction, correction_between
+from contrastalign.models.align.scorer import EdgeScorer
+from contrastalign.models.align.search import grid_local_maxima, pattern_search
+from contrastalign.models.align.structure import ToldStructure, classify_told
+from contrastalign.models.align.types import AlignFrame, AlignmentEstimate
+
+__all__ = ["EdgeAligner", "AlignmentWarning"]
+
+
+class AlignmentWarning(UserWarning):
+    """An aligner could not use part of a frame (and kept the told calibration there)."""
+
+
+# The LiDAR azimuth step spans about this many pixels at the bench image size (352 wide).
+_BENCH_STEP_PX = 1.6
+# Grid points per axis of the shared translation grid, and local maxima refined.
+_TRANSLATION_GRID = 9
+_STARTS = 3
+
+
+class EdgeAligner:
+    """The edge-based estimator; its constructor arguments are the ``align=edges`` config.
+
+    Args:
+        share: ``auto`` (shared, then per camera unless the structure proved a shared error),
+            ``shared`` (one correction for all cameras), ``per_camera`` (one per camera only).
+        orthonormal: use the told rotation blocks' structure (step 1).
+        estimate_lag: search a camera time offset (step 2) where the frame carries ego motion.
+        max_lag_s: the largest lag searched (the benchmark's temporal severities reach 0.5 s).
+        lag_step_s: the lag grid's step.
+        translation_range_m: half-width of the shared translation grid (``graphbev_code``: a
+            0.2 m std per axis).
+        rotation_range_deg: half-width of the shared rotation grid where the structure does not
+            fix the rotation (0: no rotation grid; ``graphbev_code:rigid`` needs about 35).
+        blur: Gaussian blurs (pixels, at the bench size) of the coarse-to-fine edge levels.
+        edge_keep: the share of pixels kept as edges (the strongest gradients).
+        max_width: images wider than this are area-downsampled for edge extraction.
+        margin, min_gain: a spatial search step is accepted when its fine score exceeds the
+            start's by ``margin`` (relative) and ``min_gain`` (absolute; the score counts about
+            one per LiDAR edge point on an edge). On clean bench frames a free per-camera search
+            gains under 0.18 and 3.2 (90th percentiles), on ``dong2023`` s3 frames over 0.25 and
+            4.8 (10th percentiles).
+        lag_margin: the relative gain a camera time offset must bring (it moves every camera
+            along the ego's path, which can mimic a spatial error, so it needs more).
+        aligned_rate: a frame whose told calibration already puts this share of its LiDAR edge
+            points on image edges skips the wide searches (lag, shared grids) and is only
+            refined locally, per camera. On the bench world the told share is 0.59-0.73 on clean
+            frames and at most 0.50 under any benchmark corruption (``dong2023`` s1 included).
+        min_features: LiDAR edge points a camera needs in view to be estimated.
+    """
+
+    def __init__(
+        self,
+        share: AlignShare = AlignShare.auto,
+        orthonormal: bool = True,
+        estimate_lag: bool = True,
+        max_lag_s: float = 0.5,
+        lag_step_s: float = 0.02,
+        translation_range_m: float = 0.6,
+        rotation_range_deg: float = 3.0,
+        blur: Sequence[float] = (1.5, 0.7),
+        edge_keep: float = 0.15,
+        max_width: int = 800,
+        margin: float = 0.2,
+        min_gain: float = 4.0,
+        lag_margin: float = 0.3,
+        aligned_rate: float = 0.5,
+        min_features: int = 8,
+    ) -> None:
+        if str(share) not in ("auto", "shared", "per_camera"):
+            raise ValueError(f"align.share must be auto, shared or per_camera, got {share!r}")
+        if len(blur) < 1:
+            raise ValueError("align.blur needs at least one blur level")
+        self.share = str(share)
+        self.orthonormal = bool(orthonormal)
+        self.estimate_lag = bool(estimate_lag)
+        self.max_lag_s, self.lag_step_s = float(max_lag_s), float(lag_step_s)
+        self.translation_range_m = float(translation_range_m)
+        self.rotation_range = np.deg2rad(float(rotation_range_deg))
+        self.blur = [float(b) for b in blur]
+        self.edge_keep, self.max_width = float(edge_keep), int(max_width)
+        self.margin, self.min_gain, self.min_features = float(margin), float(min_gain), int(min_features)
+        self.lag_margin, self.aligned_rate = float(lag_margin), float(aligned_rate)
+
+    # ------------------------------------------------------------------ entry point
+    def estimate(self, frame: AlignFrame) -> AlignmentEstimate:
+        """The calibration (and lag) of one frame; see the module docstring."""
+        t0 = time.perf_counter()
+        run = _Run(self, frame)
+        est = run.solve()
+        est.seconds = time.perf_counter() - t0
+        for msg in est.warnings:
+            warnings.warn(f"alignment of sample {frame.token!r}: {msg}", AlignmentWarning, stacklevel=2)
+        return est
+
+
+class _Run:
+    """The state of one frame's estimate."""
+
+    def __init__(self, cfg: EdgeAligner, frame: AlignFrame) -> None:
+        self.cfg, self.frame = cfg, frame
+        self.C = frame.num_cameras
+        self.told = frame.cam2lidar.copy()
+        self.warnings: list[str] = []
+        H, W = frame.image_size
+        f = float(np.mean(frame.pixel_maps[:, 0, 0]))
+        self.focal = f
+        self.factor = max(1, int(np.ceil(W / cfg.max_width)))
+        self.edges = lidar_edges(frame.points)
+        step = self.edges.azimuth_step if np.isfinite(self.edges.azimuth_step) else np.deg2rad(0.33)
+        self.unit = max(1.0, f * step / _BENCH_STEP_PX)
+        self.levels = self._image_levels()
+        self.scorer = EdgeScorer(self.edges.points, frame.pixel_maps, (H, W), self.levels)
+        self.fine = len(self.levels) - 1
+
+    # ------------------------------------------------------------------ evidence
+    def _image_levels(self):
+        cfg, frame = self.cfg, self.frame
+        levels = [[None] * self.C for _ in cfg.blur]
+        for c in range(self.C):
+            name = frame.cam_names[c] if c < len(frame.cam_names) else str(c)
+            if not frame.image_valid[c]:
+                self.warnings.append(f"{name}: no image (missing); kept the told calibration")
+                continue
+            img = np.asarray(frame.images[c])
+            if not np.all(np.isfinite(img)):
+                self.warnings.append(f"{name}: the image has non-finite pixels; they count as black")
+            g = grey(img)
+            for k, b in enumerate(cfg.blur):
+                levels[k][c] = image_edges(g, b * self.unit, cfg.edge_keep, self.factor)
+            if len(levels[-1][c]) == 0:
+                self.warnings.append(
+                    f"{name}: the image has no edges (black, flat or night without contrast); kept the told calibration"
+                )
+                for k in range(len(cfg.blur)):
+                    levels[k][c] = None
+        return levels
+
+    def sigma(self, kind: str) -> float:
+        return {"coarse": 4.0, "mid": 1.5, "fine": 1.0}[kind] * self.unit
+
+    def cam_score(self, c: int, T: np.ndarray, level: int | None = None, sigma: str = "fine") -> float:
+        level = self.fine if level is None else level
+        return float(self.scorer.score_matrices(c, T, level, self.sigma(sigma))[0])
+
+    def total(self, Ts: np.ndarray, cams, level: int | None = None, sigma: str = "fine") -> float:
+        return sum(self.cam_score(c, Ts[c], level, sigma) for c in cams)
+
+    # ------------------------------------------------------------------ steps
+    def solve(self) -> AlignmentEstimate:
+        cfg = self.cfg
+        structure = (
+            classify_told(self.told)
+            if cfg.orthonormal
+            else ToldStructure("rigid", self.told[:, :3, :3].copy(), None, 0.0)
+        )
+        base = self.told.copy()
+        base[:, :3, :3] = structure.rotations
+        n_in_view = np.array([self.scorer.matches(c, base[c], self.fine)[0] for c in range(self.C)])
+        usable = [
+            c
+            for c in range(self.C)
+            if self.levels[self.fine][c] is not None and n_in_view[c] >= cfg.min_features
+        ]
+        if len(self.edges) < cfg.min_features:
+            self.warnings.append(
+                f"only {len(self.edges)} LiDAR edge points (the cloud is empty or too sparse); kept the told calibration"
+            )
+            usable = []
+        for c in range(self.C):
+            if (
+                self.levels[self.fine][c] is not None
+                and n_in_view[c] < cfg.min_features
+                and len(self.edges) >= cfg.min_features
+            ):
+                self.warnings.append(
+                    f"{self.frame.cam_names[c]}: {n_in_view[c]} LiDAR edge points in view (< {cfg.min_features}); kept the told calibration"
+                )
+        matched = np.array([self.scorer.matches(c, self.told[c], self.fine) for c in usable]).reshape(-1, 2)
+        told_rate = matched[:, 1].sum() / max(matched[:, 0].sum(), 1)
+        wide = told_rate < cfg.aligned_rate
+        # The told blocks' structure says which error model holds (docs: "Sensor-level alignment").
+        shared = cfg.share == "shared" or (
+            cfg.share == "auto" and structure.kind in ("shared_entries", "rigid")
+        )
+        per_camera = cfg.share == "per_camera" or (
+            cfg.share == "auto" and structure.kind in ("entries", "rigid")
+        )
+        lag = 0.0
+        if usable and wide and cfg.estimate_lag:
+            lag, base = self._lag(base, usable)
+        current = base.copy()
+        accepted = np.zeros(self.C, bool)
+        if usable and wide and shared:
+            theta = self._shared(current, usable, rotation_free=structure.kind != "shared_entries")
+            if theta is not None:
+                current[usable] = apply_correction(theta, current[usable])
+                accepted[usable] = True
+        if usable and per_camera:
+            for c in usable:
+                T = self._per_camera(c, current[c])
+                if T is not None:
+                    current[c] = T
+                    accepted[c] = True
+        final = self.told.copy()
+        confidence = np.zeros(self.C)
+        scores = {"told": np.zeros(self.C), "final": np.zeros(self.C)}
+        for c in usable:
+            s_told, s_new = self.cam_score(c, self.told[c]), self.cam_score(c, current[c])
+            scores["told"][c], scores["final"][c] = s_told, s_new
+            if s_new >= s_told:
+                final[c] = current[c]
+            else:
+                accepted[c] = False
+            n, m = self.scorer.matches(c, final[c], self.fine, radius=self.unit)
+            confidence[c] = (m / max(n, 1)) * min(1.0, m / 20.0)
+        not_used = [c for c in range(self.C) if c not in usable]
+        accepted[not_used] = False
+        correction = np.zeros((self.C, 6))
+        correction[usable] = correction_between(base[usable], final[usable]) if usable else correction[usable]
+        return AlignmentEstimate(
+            cam2lidar=final,
+            told=self.told,
+            lag_s=float(lag),
+            confidence=confidence,
+            accepted=accepted,
+            correction=correction,
+            structure=structure.kind,
+            scores={**scores, "told_rate": float(told_rate) if usable else 0.0},
+            warnings=self.warnings,
+        )
+
+    # ------------------------------------------------------------------ lag
+    def lag_corrections(self, lags: np.ndarray) -> np.ndarray:
+        """(L, C, 4, 4) the left-multipliers that move each camera to ``lag`` seconds before
+        its timestamp, by the ego's carried motion."""
+        fr = self.frame
+        t_cam = fr.cam_dt[None, :]  # (1, C)
+        lags = np.asarray(lags, dtype=np.float64)[:, None]
+        M_then = interpolate_poses(fr.motion_dt, fr.lidar_motion, t_cam - lags)  # (L, C, 4, 4)
+        M_now = interpolate_poses(
+            fr.motion_dt, fr.lidar_motion, np.broadcast_to(t_cam, lags.shape[:1] + t_cam.shape[1:])
+        )
+        return M_then @ np.linalg.inv(M_now)
+
+    def _lag(self, base: np.ndarray, cams) -> tuple[float, np.ndarray]:
+        cfg, fr = self.cfg, self.frame
+        if len(fr.motion_dt) < 2:
+            return 0.0, base
+        probe = self.lag_corrections(np.array([cfg.max_lag_s]))[0]
+        moved = np.linalg.norm(probe[:, :3, 3], axis=1).max()
+        if moved < 0.02:  # the ego stood still: a lag moves nothing, and cannot be seen
+            return 0.0, base
+        grid = np.arange(0.0, cfg.max_lag_s + 1e-9, cfg.lag_step_s)
+
+        def scores(lags: np.ndarray, level: int, sigma: str) -> np.ndarray:
+            L = self.lag_corrections(np.clip(lags, 0.0, cfg.max_lag_s))
+            return np.array([self.total(L[k] @ base, cams, level, sigma) for k in range(len(lags))])
+
+        coarse = scores(grid, 0, "coarse")
+        best = float(grid[int(np.argmax(coarse))])
+        lag, _ = pattern_search(
+            lambda x: scores(x[:, 0], self.fine, "mid"),
+            np.array([best]),
+            np.array([cfg.lag_step_s / 2]),
+            1 / 32,
+        )
+        lag = float(np.clip(lag[0], 0.0, cfg.max_lag_s))
+        s0 = scores(np.array([0.0]), self.fine, "fine")[0]
+        s1 = scores(np.array([lag]), self.fine, "fine")[0]
+        if lag > 0 and s1 > s0 * (1 + cfg.lag_margin) + cfg.min_gain:
+            return lag, self.lag_corrections(np.array([lag]))[0] @ base
+        return 0.0, base
+
+    # ------------------------------------------------------------------ shared correction
+    def _shared_scores(
+        self, base: np.ndarray, cams, thetas: np.ndarray, level: int, sigma: str
+    ) -> np.ndarray:
+        s = self.sigma(sigma)
+        return sum(self.scorer.score(c, base[c], thetas, level, s) for c in cams)
+
+    def _shared(self, base: np.ndarray, cams, rotation_free: bool) -> np.ndarray | None:
+        cfg = self.cfg
+        fn = lambda level, sigma: lambda th: self._shared_scores(base, cams, th, level, sigma)  # noqa: E731
+        starts = []
+        n = _TRANSLATION_GRID
+        g = np.linspace(-cfg.translation_range_m, cfg.translation_range_m, n)
+        grid = np.zeros((n**3, 6))
+        grid[:, 3:] = np.array(list(itertools.product(g, g, g)))
+        vals = fn(0, "coarse")(grid)
+        starts += [grid[i] for i in grid_local_maxima(vals, (n, n, n), _STARTS)]
+        rot_step = 3.0 * self.unit / self.focal
+        if rotation_free and cfg.rotation_range > 0:
+            m = int(min(7, np.ceil(cfg.rotation_range / rot_step)))
+            r = np.linspace(-cfg.rotation_range, cfg.rotation_range, 2 * m + 1)
+            rgrid = np.zeros(((2 * m + 1) ** 3, 6))
+            rgrid[:, :3] = np.array(list(itertools.product(r, r, r)))
+            rvals = fn(0, "coarse")(rgrid)
+            starts += [rgrid[i] for i in grid_local_maxima(rvals, (2 * m + 1,) * 3, _STARTS)]
+        rot = (2.0 * self.unit / self.focal) if rotation_free else 0.0
+        best_theta, best = None, -np.inf
+        for th in starts:
+            th, _ = pattern_search(fn(0, "coarse"), th, np.array([rot] * 3 + [0.08] * 3), 1 / 8)
+            th = self._local_grid(fn(self.fine, "mid"), th, 0.1)
+            th, s = pattern_search(fn(self.fine, "mid"), th, np.array([rot / 4] * 3 + [0.02] * 3), 1 / 8)
+            if s > best:
+                best_theta, best = th, s
+        zero = fn(self.fine, "fine")(np.zeros((1, 6)))[0]
+        new = fn(self.fine, "fine")(best_theta[None])[0]
+        if new > zero * (1 + cfg.margin) + cfg.min_gain:
+            return best_theta
+        return None
+
+    @staticmethod
+    def _local_grid(fn, theta: np.ndarray, half: float, n: int = 5) -> np.ndarray:
+        """The best of a (n x n x n) translation grid of half-width ``half`` around ``theta``."""
+        g = np.linspace(-half, half, n)
+        cand = np.repeat(theta[None], n**3, 0)
+        cand[:, 3:] += np.array(list(itertools.product(g, g, g)))
+        return cand[int(np.argmax(fn(cand)))]
+
+    # ------------------------------------------------------------------ per camera
+    def _per_camera(self, c: int, T: np.ndarray) -> np.ndarray | None:
+        cfg = self.cfg
+        fn = lambda level, sigma: lambda th: self.scorer.score(c, T, th, level, self.sigma(sigma))  # noqa: E731
+        rot = 2.0 * self.unit / self.focal
+        th, _ = pattern_search(fn(0, "coarse"), np.zeros(6), np.array([2 * rot] * 3 + [0.05] * 3), 1 / 4)
+        th, _ = pattern_search(fn(self.fine, "mid"), th, np.array([rot / 2] * 3 + [0.012] * 3), 1 / 8)
+        zero = fn(self.fine, "fine")(np.zeros((1, 6)))[0]
+        new = fn(self.fine, "fine")(th[None])[0]
+        if new > zero * (1 + cfg.margin) + cfg.min_gain:
+            return apply_correction(th, T)
+        return None
