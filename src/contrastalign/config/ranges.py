@@ -290,6 +290,10 @@ RANGES: dict[type, dict[str, Range]] = {
         "margin": at_least(0, "the relative score gain a spatial correction needs"),
         "min_gain": at_least(0, "the absolute score gain a correction needs"),
         "lag_margin": at_least(0, "the relative score gain a camera lag needs"),
+        "model_margin": at_least(
+            0, "the relative gain a camera's translation fit needs over its rotation fit"
+        ),
+        "camera_rotation_range_deg": Range(0, 90, why="each camera's rotation grid's half-width (degrees)"),
         "aligned_rate": unit("the told share of edge points on edges above which no wide search runs"),
         "min_features": COUNT,
     },

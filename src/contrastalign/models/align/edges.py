@@ -59,6 +59,7 @@ class AlignmentWarning(UserWarning):
 _BENCH_STEP_PX = 1.6
 # Grid points per axis of the shared translation grid, and local maxima refined.
 _TRANSLATION_GRID = 9
+_CAMERA_ROTATION_GRID = 7
 _STARTS = 3
 
 
@@ -76,6 +77,7 @@ class EdgeAligner:
             0.2 m std per axis).
         rotation_range_deg: half-width of the shared rotation grid where the structure does not
             fix the rotation (0: no rotation grid; ``graphbev_code:rigid`` needs about 35).
+        camera_rotation_range_deg: half-width of each camera's own rotation grid.
         blur: Gaussian blurs (pixels, at the bench size) of the coarse-to-fine edge levels.
         edge_keep: the share of pixels kept as edges (the strongest gradients).
         max_width: images wider than this are area-downsampled for edge extraction.
@@ -86,6 +88,8 @@ class EdgeAligner:
             4.8 (10th percentiles).
         lag_margin: the relative gain a camera time offset must bring (it moves every camera
             along the ego's path, which can mimic a spatial error, so it needs more).
+        model_margin: a camera's rotation-and-translation fit replaces its rotation-only fit
+            when it scores this much (relative) higher.
         aligned_rate: a frame whose told calibration already puts this share of its LiDAR edge
             points on image edges skips the wide searches (lag, shared grids) and is only
             refined locally, per camera. On the bench world the told share is 0.59-0.73 on clean
@@ -102,12 +106,14 @@ class EdgeAligner:
         lag_step_s: float = 0.02,
         translation_range_m: float = 0.6,
         rotation_range_deg: float = 3.0,
+        camera_rotation_range_deg: float = 1.5,
         blur: Sequence[float] = (1.5, 0.7),
         edge_keep: float = 0.15,
         max_width: int = 800,
         margin: float = 0.2,
         min_gain: float = 4.0,
         lag_margin: float = 0.3,
+        model_margin: float = 0.1,
         aligned_rate: float = 0.5,
         min_features: int = 8,
     ) -> None:
@@ -125,6 +131,8 @@ class EdgeAligner:
         self.edge_keep, self.max_width = float(edge_keep), int(max_width)
         self.margin, self.min_gain, self.min_features = float(margin), float(min_gain), int(min_features)
         self.lag_margin, self.aligned_rate = float(lag_margin), float(aligned_rate)
+        self.model_margin = float(model_margin)
+        self.camera_rotation_range = np.deg2rad(float(camera_rotation_range_deg))
 
     # ------------------------------------------------------------------ entry point
     def estimate(self, frame: AlignFrame) -> AlignmentEstimate:
@@ -233,19 +241,9 @@ class _Run:
         lag = 0.0
         if usable and wide and cfg.estimate_lag:
             lag, base = self._lag(base, usable)
-        current = base.copy()
-        accepted = np.zeros(self.C, bool)
-        if usable and wide and shared:
-            theta = self._shared(current, usable, rotation_free=structure.kind != "shared_entries")
-            if theta is not None:
-                current[usable] = apply_correction(theta, current[usable])
-                accepted[usable] = True
-        if usable and per_camera:
-            for c in usable:
-                T = self._per_camera(c, current[c])
-                if T is not None:
-                    current[c] = T
-                    accepted[c] = True
+        current, accepted = base.copy(), np.zeros(self.C, bool)
+        if usable:
+            current, accepted = self._spatial(base, usable, wide and shared, per_camera, structure)
         final = self.told.copy()
         confidence = np.zeros(self.C)
         scores = {"told": np.zeros(self.C), "final": np.zeros(self.C)}
@@ -273,6 +271,37 @@ class _Run:
             scores={**scores, "told_rate": float(told_rate) if usable else 0.0},
             warnings=self.warnings,
         )
+
+    def _spatial(self, base, cams, shared: bool, per_camera: bool, structure: ToldStructure):
+        """The spatial steps: shared, then per camera. When both are asked for, the per-camera
+        step alone (from ``base``) is tried too, and the two results compete on the fine score:
+        a shared step accepted on per-camera errors is a compromise the per-camera step must
+        then undo, and from farther away."""
+
+        def per_cam(start, acc):
+            out, acc = start.copy(), acc.copy()
+            for c in cams:
+                T = self._per_camera(c, out[c])
+                if T is not None:
+                    out[c], acc[c] = T, True
+            return out, acc
+
+        none = np.zeros(self.C, bool)
+        current, accepted = base.copy(), none.copy()
+        if shared:
+            theta = self._shared(base, cams, rotation_free=structure.kind != "shared_entries")
+            if theta is not None:
+                current[cams] = apply_correction(theta, base[cams])
+                accepted[cams] = True
+        if not per_camera:
+            return current, accepted
+        after_shared = per_cam(current, accepted)
+        if not accepted.any():
+            return after_shared
+        alone = per_cam(base, none)
+        if self.total(alone[0], cams) > self.total(after_shared[0], cams):
+            return alone
+        return after_shared
 
     # ------------------------------------------------------------------ lag
     def lag_corrections(self, lags: np.ndarray) -> np.ndarray:
@@ -365,13 +394,40 @@ class _Run:
 
     # ------------------------------------------------------------------ per camera
     def _per_camera(self, c: int, T: np.ndarray) -> np.ndarray | None:
+        """One camera's correction of ``T``: a rotation first (a small grid, then compass
+        searches from its best local maxima), then rotation and translation together from
+        there; the six-parameter fit is kept only if it beats the rotation alone by
+        ``model_margin``, since on one camera's evidence a translation can mimic a rotation
+        (``docs/methods.md``). Accepted over the told ``T`` only by the margin."""
         cfg = self.cfg
         fn = lambda level, sigma: lambda th: self.scorer.score(c, T, th, level, self.sigma(sigma))  # noqa: E731
         rot = 2.0 * self.unit / self.focal
+        n = _CAMERA_ROTATION_GRID
+        g = np.linspace(-cfg.camera_rotation_range, cfg.camera_rotation_range, n)
+        grid = np.zeros((n**3, 6))
+        grid[:, :3] = np.array(list(itertools.product(g, g, g)))
+        starts = [np.zeros(6)] + [
+            grid[i] for i in grid_local_maxima(fn(0, "coarse")(grid), (n, n, n), _STARTS)
+        ]
+        rotation_only = np.array([2 * rot] * 3 + [0.0] * 3)
+        best_rot, best_rot_score = np.zeros(6), -np.inf
+        for th in starts:
+            th, _ = pattern_search(fn(0, "coarse"), th, rotation_only, 1 / 4)
+            th, s = pattern_search(fn(self.fine, "mid"), th, rotation_only / 4, 1 / 8)
+            if s > best_rot_score:
+                best_rot, best_rot_score = th, s
+        # Rotation and translation together, from the rotation fit and from the told calibration.
+        full, full_score = pattern_search(
+            fn(self.fine, "mid"), best_rot, np.array([rot / 2] * 3 + [0.012] * 3), 1 / 8
+        )
         th, _ = pattern_search(fn(0, "coarse"), np.zeros(6), np.array([2 * rot] * 3 + [0.05] * 3), 1 / 4)
-        th, _ = pattern_search(fn(self.fine, "mid"), th, np.array([rot / 2] * 3 + [0.012] * 3), 1 / 8)
+        th, s = pattern_search(fn(self.fine, "mid"), th, np.array([rot / 2] * 3 + [0.012] * 3), 1 / 8)
+        if s > full_score:
+            full, full_score = th, s
+        if not full_score > best_rot_score * (1 + cfg.model_margin) + cfg.min_gain / 2:
+            full = best_rot
         zero = fn(self.fine, "fine")(np.zeros((1, 6)))[0]
-        new = fn(self.fine, "fine")(th[None])[0]
+        new = fn(self.fine, "fine")(full[None])[0]
         if new > zero * (1 + cfg.margin) + cfg.min_gain:
-            return apply_correction(th, T)
+            return apply_correction(full, T)
         return None
