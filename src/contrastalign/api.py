@@ -1,11 +1,14 @@
-"""The Python API: a trained detector from its checkpoint, predictions, the nuScenes results format.
+"""The Python API: a trained detector from its checkpoint, predictions, the nuScenes results format,
+and a sample's calibration estimated from its own LiDAR and images.
 
-    from contrastalign import load_detector
+    from contrastalign import estimate_alignment, load_detector
     det = load_detector("outputs/.../checkpoints/last.pt")   # model + its config, eval mode, on a device
     out = det.predict(samples)          # list[Sample] or a Batch -> one Prediction per sample
     out[0].boxes                        # (K, 9) (x, y, z, l, w, h, yaw, vx, vy), the sample's LiDAR frame
     out[0].to_global(samples[0])        # the same detections in the nuScenes global frame
     out[0].to_nuscenes(samples[0])      # its entries of a nuScenes results file
+    est = estimate_alignment(samples[0])  # no checkpoint: the calibration from the sample's own data
+    est.cam2lidar                       # (C, 4, 4) camera -> LiDAR, estimated (AlignmentEstimate)
 
 ``contrastalign-eval`` builds its model with the same two steps (``detector_config``, then
 ``Detector.from_state``) and runs the evaluation with ``Detector`` as the predictor, so a script
@@ -26,8 +29,9 @@ from contrastalign.data.collate import Batch, collate
 from contrastalign.data.sample import Sample
 from contrastalign.evaluation.metrics import SamplePredictions
 from contrastalign.evaluation.nuscenes_results import results_meta, sample_results
+from contrastalign.models.align.types import AlignmentEstimate
 
-__all__ = ["Prediction", "Detector", "detector_config", "load_detector"]
+__all__ = ["Prediction", "Detector", "detector_config", "load_detector", "estimate_alignment"]
 
 
 @dataclass(frozen=True)
@@ -181,3 +185,43 @@ def load_detector(
     state, cfg = detector_config(Path(checkpoint), overrides)
     dev = device if isinstance(device, torch.device) else resolve_device(str(device or cfg.device))
     return Detector.from_state(state, cfg, dev, str(checkpoint))
+
+
+def _override_value(value) -> str:
+    """A Python value as the right-hand side of a Hydra override (``True`` -> ``true``,
+    ``None`` -> ``null``, a sequence -> ``[a,b]``)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if value is None:
+        return "null"
+    if isinstance(value, list | tuple):
+        return "[" + ",".join(_override_value(v) for v in value) + "]"
+    return str(value)
+
+
+def estimate_alignment(sample: Sample, align: str = "edges", **overrides) -> AlignmentEstimate:
+    """One sample's calibration (and camera time offset) estimated from its own LiDAR and images,
+    as the detector's alignment stage would: an ``AlignmentEstimate`` (``cam2lidar`` (C, 4, 4),
+    camera -> the un-augmented LiDAR frame; ``lag_s``; per camera ``confidence``, ``accepted``).
+
+    Args:
+        sample: a ``Sample`` as a source gives it (any image size and augmentation: the aligner
+            reads it through ``AlignFrame.from_sample``, the told calibration only, never
+            ``true_cam2lidar``).
+        align: the ``align=`` config group option (``edges``: ``EdgeAligner``, no training;
+            ``none``: the told calibration).
+        **overrides: ``align.<key>=<value>`` (``EdgeAligner``'s arguments, e.g. ``share="shared"``,
+            ``max_lag_s=0.3``, ``blur=(1.5, 0.7)``); an unknown key raises ``ConfigError`` naming it.
+
+    The aligner's ``AlignmentWarning``s (a missing or black image, too few points) are raised as
+    Python warnings. Each call composes the config; for many samples build the aligner once,
+    ``models.align.build_aligner(compose_config(["align=edges"]).align)``, and call its
+    ``estimate(AlignFrame.from_sample(s))``.
+    """
+    from contrastalign.config.compose import compose_config
+    from contrastalign.models.align import AlignFrame, build_aligner
+
+    cfg = compose_config(
+        [f"align={align}", *(f"align.{k}={_override_value(v)}" for k, v in overrides.items())]
+    )
+    return build_aligner(cfg.align).estimate(AlignFrame.from_sample(sample))

@@ -123,3 +123,42 @@ def test_write_and_score_a_results_file(det, samples, tmp_path):
     assert got["mAP"] == pytest.approx(ref["mAP"], abs=1e-4) and got["NDS"] == pytest.approx(
         ref["NDS"], abs=1e-4
     )
+
+
+@pytest.fixture(scope="module")
+def bench_source():
+    """The bench world's val split (the alignment benchmark's frames), one sample, not cached."""
+    from contrastalign.config.compose import compose_config
+    from contrastalign.data.dataset import build_source
+
+    cfg = compose_config(["preset=bench", "data.num_val=1", "data.cache_dir=null"])
+    return build_source(cfg.data, "val")
+
+
+def test_estimate_alignment_recovers_a_known_corruption(bench_source):
+    from contrastalign import estimate_alignment
+    from contrastalign.config.compose import ConfigError
+    from contrastalign.data.misalign import Corrupt, calibration_displacement, parse_noise
+
+    s = Corrupt(parse_noise("spatial:graphbev_code"))(bench_source, 0)
+    est = estimate_alignment(s)
+    truth = s.captured_cam2lidar
+    before = np.median(calibration_displacement(s, s.cam2lidar, truth))
+    after = np.median(calibration_displacement(s, est.cam2lidar, truth))
+    assert after < 0.1 * before and after < 1.0
+    assert est.cam2lidar.shape == (6, 4, 4) and np.array_equal(est.told, s.cam2lidar)
+    # align.<key> overrides reach the aligner; an unknown key fails with the config's error.
+    assert estimate_alignment(s, align="none").structure == "not estimated"
+    est2 = estimate_alignment(s, share="shared", estimate_lag=False, blur=(1.5, 0.7))
+    assert np.median(calibration_displacement(s, est2.cam2lidar, truth)) < 1.0
+    with pytest.raises(ConfigError, match="bogus"):
+        estimate_alignment(s, bogus=1)
+
+
+def test_estimate_alignment_keeps_a_correct_calibration(bench_source):
+    from contrastalign import estimate_alignment
+    from contrastalign.data.misalign import calibration_displacement
+
+    s = bench_source[0]
+    est = estimate_alignment(s)
+    assert np.median(calibration_displacement(s, est.cam2lidar, s.cam2lidar)) < 0.5

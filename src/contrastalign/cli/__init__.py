@@ -1,4 +1,5 @@
-"""Console entry points (``contrastalign-train``, ``-eval``, ``-viz``, ``-report``, ``-matches``)."""
+"""Console entry points (``contrastalign-train``, ``-eval``, ``-viz``, ``-report``, ``-matches``,
+``-score``, ``-calib``)."""
 
 from __future__ import annotations
 

@@ -49,6 +49,7 @@ __all__ = [
     "SWEEP_HZ",
     "projected_displacement",
     "calibration_displacement",
+    "camera_displacements",
     "camera_counterparts",
     "TRAIN_MISALIGN_MODES",
 ]
@@ -422,7 +423,16 @@ def calibration_displacement(
     with ``reference`` (both (6, 4, 4), any 3x3 blocks), over every (point, camera) pair in front
     of the camera (0.5 m < depth < ``max_depth``) and inside the image under both
     (``projected_displacement``'s measure, for any two calibrations: e.g. an estimate against
-    the truth)."""
+    the truth). ``camera_displacements`` gives them camera by camera."""
+    out = camera_displacements(sample, cam2lidar, reference, max_depth)
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def camera_displacements(
+    sample: Sample, cam2lidar: np.ndarray, reference: np.ndarray, max_depth: float = 80.0
+) -> list[np.ndarray]:
+    """``calibration_displacement``'s distances split by camera: one (P_c,) array per camera of
+    ``sample.cam_names``, in order (empty where no point is in view under both)."""
     H, W = sample.image_size
     pts = np.c_[sample.points[:, :3].astype(np.float64), np.ones(len(sample.points))]
     pts = pts @ np.linalg.inv(sample.lidar_aug).T
@@ -439,4 +449,4 @@ def calibration_displacement(
             uv.append((q, ok))
         both = uv[0][1] & uv[1][1]
         out.append(np.linalg.norm(uv[0][0][both] - uv[1][0][both], axis=1))
-    return np.concatenate(out) if out else np.zeros(0)
+    return out

@@ -96,15 +96,20 @@ def bev_to_rgb(a: np.ndarray) -> np.ndarray:
 
 
 class RerunRecorder:
-    """Writes one ``.rrd`` file with the default blueprint."""
+    """Writes one ``.rrd`` file with the default blueprint (``blueprint``: another layout, e.g.
+    ``viz/calib.py``'s)."""
 
     def __init__(
-        self, path: str | Path, application_id: str = "contrastalign", recording_id: str | None = None
+        self,
+        path: str | Path,
+        application_id: str = "contrastalign",
+        recording_id: str | None = None,
+        blueprint: rrb.Blueprint | None = None,
     ):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.rec = rr.RecordingStream(application_id, recording_id=recording_id)
-        self.rec.save(str(self.path), default_blueprint=default_blueprint())
+        self.rec.save(str(self.path), default_blueprint=blueprint or default_blueprint())
         self.rec.log(
             "world",
             rr.AnnotationContext(
