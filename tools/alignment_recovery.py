@@ -25,19 +25,10 @@ import warnings
 
 import numpy as np
 
-from contrastalign.data.ego_motion import camera_lag_correction
 from contrastalign.data.misalign import Corrupt, calibration_displacement, parse_noise
+from contrastalign.engine.calib import true_calibration
 from contrastalign.models.align import AlignmentWarning, build_aligner
 from contrastalign.models.align.types import AlignFrame
-
-
-def true_calibration(sample) -> np.ndarray:
-    """(6, 4, 4) where each camera really was: the recorded truth, moved by the true lag."""
-    T = sample.captured_cam2lidar.copy()
-    if sample.true_cam_lag_s is not None:
-        for c in range(len(T)):
-            T[c] = camera_lag_correction(sample, c, float(sample.true_cam_lag_s[c])) @ T[c]
-    return T
 
 
 def recover(aligner, sample) -> dict:

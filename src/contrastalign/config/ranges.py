@@ -290,6 +290,7 @@ RANGES: dict[type, dict[str, Range]] = {
         "margin": at_least(0, "the relative score gain a spatial correction needs"),
         "min_gain": at_least(0, "the absolute score gain a correction needs"),
         "lag_margin": at_least(0, "the relative score gain a camera lag needs"),
+        "evidence_ratio": at_least(0, "a camera's match rate over its chance rate, for its own correction"),
         "model_margin": at_least(
             0, "the relative gain a camera's translation fit needs over its rotation fit"
         ),

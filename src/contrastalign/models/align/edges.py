@@ -60,6 +60,8 @@ _BENCH_STEP_PX = 1.6
 # Grid points per axis of the shared translation grid, and local maxima refined.
 _TRANSLATION_GRID = 9
 _CAMERA_ROTATION_GRID = 7
+# The decoy rotation of ``evidence`` (degrees): well outside any basin the searches explore.
+_DECOY_DEG = 3.0
 _STARTS = 3
 
 
@@ -94,6 +96,9 @@ class EdgeAligner:
             points on image edges skips the wide searches (lag, shared grids) and is only
             refined locally, per camera. On the bench world the told share is 0.59-0.73 on clean
             frames and at most 0.50 under any benchmark corruption (``dong2023`` s1 included).
+        evidence_ratio: a camera's own correction is accepted only where its match rate is this
+            many times the rate at decoys 3 degrees away (the images' chance level): on a
+            cluttered image a search always finds more edges somewhere (``_Run.evidence``).
         min_features: LiDAR edge points a camera needs in view to be estimated.
     """
 
@@ -115,6 +120,7 @@ class EdgeAligner:
         lag_margin: float = 0.3,
         model_margin: float = 0.1,
         aligned_rate: float = 0.5,
+        evidence_ratio: float = 1.6,
         min_features: int = 8,
     ) -> None:
         if str(share) not in ("auto", "shared", "per_camera"):
@@ -131,7 +137,7 @@ class EdgeAligner:
         self.edge_keep, self.max_width = float(edge_keep), int(max_width)
         self.margin, self.min_gain, self.min_features = float(margin), float(min_gain), int(min_features)
         self.lag_margin, self.aligned_rate = float(lag_margin), float(aligned_rate)
-        self.model_margin = float(model_margin)
+        self.model_margin, self.evidence_ratio = float(model_margin), float(evidence_ratio)
         self.camera_rotation_range = np.deg2rad(float(camera_rotation_range_deg))
 
     # ------------------------------------------------------------------ entry point
@@ -228,7 +234,9 @@ class _Run:
                 self.warnings.append(
                     f"{self.frame.cam_names[c]}: {n_in_view[c]} LiDAR edge points in view (< {cfg.min_features}); kept the told calibration"
                 )
-        matched = np.array([self.scorer.matches(c, self.told[c], self.fine) for c in usable]).reshape(-1, 2)
+        matched = np.array(
+            [self.scorer.matches(c, self.told[c], self.fine, self.unit) for c in usable]
+        ).reshape(-1, 2)
         told_rate = matched[:, 1].sum() / max(matched[:, 0].sum(), 1)
         wide = told_rate < cfg.aligned_rate
         # The told blocks' structure says which error model holds (docs: "Sensor-level alignment").
@@ -429,5 +437,22 @@ class _Run:
         zero = fn(self.fine, "fine")(np.zeros((1, 6)))[0]
         new = fn(self.fine, "fine")(full[None])[0]
         if new > zero * (1 + cfg.margin) + cfg.min_gain:
-            return apply_correction(full, T)
+            out = apply_correction(full, T)
+            if self.evidence(c, out) >= cfg.evidence_ratio:
+                return out
         return None
+
+    def evidence(self, c: int, T: np.ndarray) -> float:
+        """How far camera c's match rate at ``T`` stands above chance: the rate divided by the
+        mean rate at four decoys, ``T`` turned by ``_DECOY_DEG`` about the camera's two image
+        axes both ways (where no alignment is). About 2.4 at the true calibration of a bench
+        frame; 1.2 on the real nuScenes keyframes, whose images have edges everywhere."""
+        n, m = self.scorer.matches(c, T, self.fine, self.unit)
+        rate = m / max(n, 1)
+        R = T[:3, :3]
+        chance = []
+        for axis in (R[:, 0], R[:, 1], -R[:, 0], -R[:, 1]):
+            theta = np.r_[np.deg2rad(_DECOY_DEG) * axis, 0.0, 0.0, 0.0]
+            n2, m2 = self.scorer.matches(c, apply_correction(theta, T), self.fine, self.unit)
+            chance.append(m2 / max(n2, 1))
+        return rate / max(float(np.mean(chance)), 1e-3)
