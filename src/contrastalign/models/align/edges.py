@@ -299,8 +299,13 @@ class _Run:
         if shared:
             theta = self._shared(base, cams, rotation_free=structure.kind != "shared_entries")
             if theta is not None:
-                current[cams] = apply_correction(theta, base[cams])
-                accepted[cams] = True
+                moved = apply_correction(theta, base[cams])
+                # A shared error is seen by every camera: a correction that raises the score of
+                # only a few of them fits clutter there, not the rig (the real keyframes).
+                gains = [self.cam_score(c, T) > self.cam_score(c, base[c]) for c, T in zip(cams, moved)]
+                if sum(gains) >= max(2, int(np.ceil(2 * len(cams) / 3))):
+                    current[cams] = moved
+                    accepted[cams] = True
         if not per_camera:
             return current, accepted
         after_shared = per_cam(current, accepted)
