@@ -233,7 +233,7 @@ class FrameCalib:
             "before_median_px": _median(self.before),
             "after_median_px": _median(self.after),
             "seconds": e.seconds,
-            "told_rate": e.scores.get("told_rate"),
+            "base_rate": e.scores.get("base_rate"),
             "warnings": self.warnings,
             "cameras": [c.as_dict() for c in self.cameras],
         }

@@ -92,10 +92,11 @@ class EdgeAligner:
             along the ego's path, which can mimic a spatial error, so it needs more).
         model_margin: a camera's rotation-and-translation fit replaces its rotation-only fit
             when it scores this much (relative) higher.
-        aligned_rate: a frame whose told calibration already puts this share of its LiDAR edge
-            points on image edges skips the wide searches (lag, shared grids) and is only
-            refined locally, per camera. On the bench world the told share is 0.59-0.73 on clean
-            frames and at most 0.50 under any benchmark corruption (``dong2023`` s1 included).
+        aligned_rate: a frame whose told calibration (after the structural step) already puts
+            this share of its LiDAR edge points on image edges is left as it is: no search
+            runs. On the bench world the share is 0.59-0.73 on clean frames and at most 0.50
+            under the benchmark's corruptions (``dong2023`` s1 included; 0.47-0.64 for a 0.3
+            degree rotation, which is then often left alone).
         evidence_ratio: a camera's own correction is accepted only where its match rate is this
             many times the rate at decoys 3 degrees away (the images' chance level): on a
             cluttered image a search always finds more edges somewhere (``_Run.evidence``).
@@ -234,24 +235,22 @@ class _Run:
                 self.warnings.append(
                     f"{self.frame.cam_names[c]}: {n_in_view[c]} LiDAR edge points in view (< {cfg.min_features}); kept the told calibration"
                 )
-        matched = np.array(
-            [self.scorer.matches(c, self.told[c], self.fine, self.unit) for c in usable]
-        ).reshape(-1, 2)
-        told_rate = matched[:, 1].sum() / max(matched[:, 0].sum(), 1)
-        wide = told_rate < cfg.aligned_rate
+        matched = np.array([self.scorer.matches(c, base[c], self.fine, self.unit) for c in usable])
+        matched = matched.reshape(-1, 2)
+        base_rate = matched[:, 1].sum() / max(matched[:, 0].sum(), 1)
+        # A frame already aligned (by its told calibration or the structural step) is left as is:
+        # no search runs, so it costs the evidence only and cannot be made worse.
+        search = bool(usable) and base_rate < cfg.aligned_rate
         # The told blocks' structure says which error model holds (docs: "Sensor-level alignment").
-        shared = cfg.share == "shared" or (
-            cfg.share == "auto" and structure.kind in ("shared_entries", "rigid")
-        )
-        per_camera = cfg.share == "per_camera" or (
-            cfg.share == "auto" and structure.kind in ("entries", "rigid")
-        )
+        kind = structure.kind
+        shared = cfg.share == "shared" or (cfg.share == "auto" and kind in ("shared_entries", "rigid"))
+        per_camera = cfg.share == "per_camera" or (cfg.share == "auto" and kind in ("entries", "rigid"))
         lag = 0.0
-        if usable and wide and cfg.estimate_lag:
+        if search and cfg.estimate_lag:
             lag, base = self._lag(base, usable)
         current, accepted = base.copy(), np.zeros(self.C, bool)
-        if usable:
-            current, accepted = self._spatial(base, usable, wide and shared, per_camera, structure)
+        if search:
+            current, accepted = self._spatial(base, usable, shared, per_camera, structure)
         final = self.told.copy()
         confidence = np.zeros(self.C)
         scores = {"told": np.zeros(self.C), "final": np.zeros(self.C)}
@@ -276,7 +275,7 @@ class _Run:
             accepted=accepted,
             correction=correction,
             structure=structure.kind,
-            scores={**scores, "told_rate": float(told_rate) if usable else 0.0},
+            scores={**scores, "base_rate": float(base_rate) if usable else 0.0},
             warnings=self.warnings,
         )
 
