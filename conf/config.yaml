@@ -19,6 +19,10 @@ defaults:
   - optional preset/data: ${preset}_${data}
   - optional preset/head: ${preset}_${head}
   - optional preset/fusion: ${preset}_${fusion}
+  # The training recipe: none | misaligned (training-time misalignment, conf/augment/). After the
+  # presets, so that its values win over theirs and the groups' (the command line wins over all).
+  - augment: none
+  - optional augment/fusion: ${augment}_${fusion}
   # What the run prints also goes to <run dir>/train.log (contrastalign/logs.py).
   - override hydra/job_logging: contrastalign
   - _self_
