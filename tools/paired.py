@@ -2,6 +2,7 @@
 
     .venv/bin/python tools/paired.py RUN_A RUN_B                       # B - A, 1000 resamples
     .venv/bin/python tools/paired.py RUN/metrics.json RUN/eval/<date>_<time>/metrics.json
+    .venv/bin/python tools/paired.py RUN/metrics.json RUN/metrics.align_edges.json    # eval.align_also=[edges]
     .venv/bin/python tools/paired.py A B --replicates 2000 --seed 1 --json out.json
 
 Each argument is a run directory (its ``metrics.json``) or a metrics file; the per-sample match

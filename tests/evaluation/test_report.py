@@ -230,3 +230,76 @@ def test_evaluation_records_beside_a_run_are_not_jobs(tmp_path):
     (root / "0" / "eval" / "metrics.json").write_text(json.dumps(_metrics(0.2, 0.2, 0.2)))  # the old layout
     runs = find_runs([root])
     assert len(runs) == 1 and runs[0].metrics_file == root / "0" / "metrics.json"
+
+
+def _align_job(root, num, option, scenes):
+    """A job's second evaluation with ``align=<option>`` (engine/build.py:evaluate_with_align):
+    metrics.align_<option>.json and its per-sample tables beside the job's metrics.json."""
+    from contrastalign.evaluation.bootstrap import match_table, save_tables
+    from contrastalign.evaluation.metrics import evaluate
+
+    maps = {k: evaluate(g, p).mean_ap for k, (g, p) in scenes.items()}
+    m = _metrics(maps["clean"], maps["spatial/graphbev_code"], 0.0)
+    (root / str(num) / f"metrics.align_{option}.json").write_text(json.dumps(m))
+    tables = {k: match_table(g, p) for k, (g, p) in scenes.items()}
+    save_tables(tables, root / str(num) / f"metrics.align_{option}.per_sample.npz")
+    return maps
+
+
+def _points(md: str, title: str, label: str) -> list[float]:
+    """The point estimates (points of mAP) of ``label``'s row in the section ``title``."""
+    section = md.split(f"## {title}")[1].split("\n## ")[0]
+    row = next(line for line in section.splitlines() if line.startswith(f"| {label} |"))
+    return [float(re.findall(r"[+-]?\d+\.\d+|n/a", cell)[0]) for cell in row.split("|")[2:4]]
+
+
+def test_align_also_evaluations_are_runs_and_each_reference_gets_its_table(tmp_path, capsys):
+    """The alignment sweep's layout (sweeps/alignment.yaml): each fused job's align=edges
+    evaluation is a configuration of its own; --reference twice gives one differences table per
+    reference, with points equal to the metric's own mAP differences (metrics.evaluate)."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_bootstrap import _scene
+
+    root = tmp_path / "multirun"
+    good = _scene(2, n_samples=60, n_classes=4)
+    worse, noisy, aligned = _drop(good, 0.5, 0), _drop(good, 0.4, 1), _drop(good, 0.1, 2)
+    lid = _tables_job(root, 0, ["alignment_job=lidar_only"], {"clean": worse, "spatial/graphbev_code": worse})
+    cat = _tables_job(
+        root, 1, ["alignment_job=concat_misaligned"], {"clean": good, "spatial/graphbev_code": noisy}
+    )
+    cat_edges = _align_job(root, 1, "edges", {"clean": good, "spatial/graphbev_code": aligned})
+    runs = find_runs([root])
+    assert [(r.metrics_file.name, r.label) for r in runs] == [
+        ("metrics.json", "alignment_job=lidar_only"),
+        ("metrics.json", "alignment_job=concat_misaligned"),
+        ("metrics.align_edges.json", "align=edges alignment_job=concat_misaligned"),
+    ]
+    refs = ["alignment_job=lidar_only", "alignment_job=concat_misaligned"]
+    args = [str(root), "--replicates", "200"] + [a for r in refs for a in ("--reference", r)]
+    assert report_main(args) == 0
+    md = (root / "report.md").read_text()
+    for ref in refs:
+        assert f"## Differences against {ref}, with 95 % intervals" in md
+    g = "spatial/graphbev_code"
+    title = "Differences against alignment_job=lidar_only, with 95 % intervals"
+    assert _points(md, title, "alignment_job=concat_misaligned") == pytest.approx(
+        [100 * (cat["clean"] - lid["clean"]), 100 * (cat[g] - lid[g])], abs=0.06
+    )
+    title = "Differences against alignment_job=concat_misaligned, with 95 % intervals"
+    assert _points(md, title, "align=edges alignment_job=concat_misaligned") == pytest.approx(
+        [0.0, 100 * (cat_edges[g] - cat[g])], abs=0.06
+    )
+    assert cat_edges[g] > cat[g]  # the test's alignment helps, so the row is not trivially 0
+    # lidar_only loses nothing under a camera error (RCE 0): no RCE ratio against it, not a crash.
+    section = md.split("## Differences against alignment_job=lidar_only")[1].split("\n## ")[0]
+    row = next(
+        line for line in section.splitlines() if line.startswith("| alignment_job=concat_misaligned |")
+    )
+    assert row.split("|")[5].strip() == "n/a"
+    with pytest.raises(ValueError, match="'fusion=nope' is not a configuration"):
+        write_report([root], reference=["alignment_job=lidar_only", "fusion=nope"], replicates=20)
+    with pytest.raises(ValueError, match="twice"):
+        write_report([root], reference=[refs[0], refs[0]], replicates=20)
+    capsys.readouterr()

@@ -1,7 +1,8 @@
 """The paper's tables and robustness plots from multirun directories.
 
 Every job directory holds ``metrics.json`` (evaluation/robustness.py) and ``.hydra/overrides.yaml``
-(Hydra). Jobs that differ only in their seed overrides (``seed``, ``data.seed``, ``eval.seed``),
+(Hydra). A job trained with ``eval.align_also`` also holds ``metrics.align_<option>.json``, the
+same model evaluated with ``align=<option>``: it is read as one more run, with that override. Jobs that differ only in their seed overrides (``seed``, ``data.seed``, ``eval.seed``),
 in operational ones (threads, progress bars, workers) or in ``eval.noise`` (which settings were
 evaluated) are one *configuration*; their numbers are reported as mean +- std over the runs that
 have each setting.
@@ -12,7 +13,7 @@ Tables (shaped like the ContrastAlign paper's):
 - robustness curves: mAP per spatial severity (``dong2023_s1..5``) and temporal lag;
 - Table 5: clean mAP by lighting (day/night), ego distance (near/middle/far) and size;
 - Tables 6-8 (modules, tau, K): noisy (graphbev_code) mAP and NDS with latency where measured;
-- differences with 95 % intervals: each configuration against a reference one, the clean and
+- differences with 95 % intervals: each configuration against each reference one, the clean and
   noisy mAP differences and the RCE ratios, each with a paired bootstrap interval over the val
   samples (``evaluation/bootstrap.py``), from the runs' ``per_sample.npz``; and the bench
   preset's acceptance (concat against lidar_only) with the same intervals.
@@ -60,6 +61,9 @@ OPERATIONAL_KEYS = (
 # configuration. A run without a setting counts as missing there: a group's mean and std over a
 # setting use the runs that have it, and a setting no run has reads "n/a".
 SETTING_KEYS = ("eval.noise",)
+# A second evaluation of a job's model with another alignment stage (engine/build.py:evaluate):
+# metrics.align_<option>.json beside the job's metrics.json.
+ALIGN_METRICS = re.compile(r"^metrics\.align_([A-Za-z0-9_]+)\.json$")
 SPATIAL_KEY = "graphbev_code"
 TEMPORAL_KEY = "camera_lag_s3"
 
@@ -145,14 +149,24 @@ def find_runs(dirs: Iterable[str | Path]) -> list[Run]:
             if m.parent.name == "eval" or (m.parent / "checkpoint.json").exists():
                 continue
             ov = m.parent / ".hydra" / "overrides.yaml"
-            try:
-                metrics = json.loads(m.read_text())
-            except json.JSONDecodeError as e:
-                raise ValueError(f"report: {m} is not valid JSON ({e})") from e
-            runs.append(Run(m.parent, _parse_overrides(ov) if ov.exists() else {}, metrics, m))
+            overrides = _parse_overrides(ov) if ov.exists() else {}
+            runs.append(Run(m.parent, overrides, _load_metrics(m), m))
+            for extra in sorted(m.parent.iterdir(), key=_natural_key):
+                hit = ALIGN_METRICS.match(extra.name)
+                if hit:
+                    runs.append(
+                        Run(m.parent, {**overrides, "align": hit.group(1)}, _load_metrics(extra), extra)
+                    )
     if not runs:
         raise FileNotFoundError(f"report: no metrics.json under {', '.join(map(str, dirs))}")
     return runs
+
+
+def _load_metrics(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"report: {path} is not valid JSON ({e})") from e
 
 
 def common_overrides(runs: Sequence[Run]) -> tuple[tuple[str, str], ...]:
@@ -398,9 +412,12 @@ def differences_table(panel: BootstrapPanel, labels: Sequence[str], reference: s
             if a is None or b is None or mine_clean is None or ref_clean is None:
                 row.append("n/a")
                 continue
-            point = _rce(mine_clean[0], a[0]) / _rce(ref_clean[0], b[0])
-            reps = _rce(mine_clean[1], a[1]) / _rce(ref_clean[1], b[1])
-            row.append(_ratio_ci(point, reps))
+            # A reference that loses nothing (lidar_only under a camera error: RCE exactly 0) has
+            # no ratio: the point is inf or NaN and reads "n/a".
+            with np.errstate(divide="ignore", invalid="ignore"):
+                point = np.float64(_rce(mine_clean[0], a[0])) / np.float64(_rce(ref_clean[0], b[0]))
+                reps = _rce(mine_clean[1], a[1]) / _rce(ref_clean[1], b[1])
+            row.append(_ratio_ci(float(point), reps))
         rows.append(row)
     return _table(header, rows)
 
@@ -537,14 +554,15 @@ CSV_FIELDS = [
 def write_report(
     dirs: Sequence[str | Path],
     out_dir: str | Path | None = None,
-    reference: str | None = None,
+    reference: str | Sequence[str] | None = None,
     replicates: int = 1000,
     seed: int = 0,
 ) -> Path:
     """Write report.md, report.csv and the PNG plots; returns the report.md path.
 
-    ``reference``: the configuration label the differences are taken against (default: the
-    ``fusion=concat`` one if any, else the first); ``replicates``/``seed``: the bootstrap's."""
+    ``reference``: the configuration label (or labels, one differences table each) the
+    differences are taken against (default: the ``fusion=concat`` one if any, else the first);
+    ``replicates``/``seed``: the bootstrap's."""
     runs = find_runs(dirs)
     out = Path(out_dir) if out_dir is not None else Path(dirs[0])
     out.mkdir(parents=True, exist_ok=True)
@@ -583,9 +601,17 @@ def write_report(
     panel = BootstrapPanel(groups, replicates, seed)
     if panel.values:
         labels = list(groups)
-        ref = reference if reference is not None else (_find_label(groups, "concat") or labels[0])
-        if ref not in groups:
-            raise ValueError(f"report: --reference {ref!r} is not a configuration; choose one of {labels}")
+        if reference is None:
+            refs = [_find_label(groups, "concat") or labels[0]]
+        else:
+            refs = [reference] if isinstance(reference, str) else list(reference)
+        unknown = [r for r in refs if r not in groups]
+        if unknown:
+            raise ValueError(
+                f"report: --reference {', '.join(map(repr, unknown))} is not a configuration; choose from {labels}"
+            )
+        if len(set(refs)) < len(refs):
+            raise ValueError(f"report: --reference names a configuration twice ({refs})")
         note = (
             f"Paired bootstrap over the val samples ({panel.replicates} resamples, the same draws for every "
             "run; a configuration's value is the mean over its runs): 95 % intervals in brackets. They cover "
@@ -595,9 +621,12 @@ def write_report(
             "## Loss under misalignment, with 95 % intervals",
             note,
             drops_table(panel, labels),
-            f"## Differences against {ref}, with 95 % intervals",
-            differences_table(panel, labels, ref),
         ]
+        for ref in refs:
+            parts += [
+                f"## Differences against {ref}, with 95 % intervals",
+                differences_table(panel, labels, ref),
+            ]
         lid, cat = _find_label(groups, "lidar_only"), _find_label(groups, "concat")
         if lid and cat:
             parts += [
