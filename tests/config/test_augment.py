@@ -91,7 +91,8 @@ def test_every_fusion_with_camera_dropout_has_its_recipe_file():
 
 
 @pytest.mark.parametrize(
-    "override,needle", [("augment=misalign", "augment/misalign"), ("fusion.camera_dropout=abc", "camera_dropout")]
+    "override,needle",
+    [("augment=misalign", "augment/misalign"), ("fusion.camera_dropout=abc", "camera_dropout")],
 )
 def test_a_wrong_choice_or_value_fails_naming_it(override, needle):
     with pytest.raises(ConfigError) as e:

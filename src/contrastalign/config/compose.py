@@ -6,6 +6,7 @@ from collections.abc import Sequence
 
 from hydra import compose, initialize_config_module
 from hydra.core.global_hydra import GlobalHydra
+from hydra.initialize import get_gh_backup, restore_gh_from_backup
 from omegaconf import DictConfig
 
 from contrastalign.config.schema import register_configs
@@ -24,6 +25,9 @@ def compose_config(overrides: Sequence[str] = (), config_name: str = "config") -
     unknown key, a wrong type or an unknown group option.
     """
     register_configs()
+    # Inside a running Hydra app (a training job composing an align option for eval.align_also),
+    # the app's own Hydra state is put back afterwards: its sweep's next jobs still need it.
+    backup = get_gh_backup()
     if GlobalHydra.instance().is_initialized():
         GlobalHydra.instance().clear()
     try:
@@ -35,6 +39,9 @@ def compose_config(overrides: Sequence[str] = (), config_name: str = "config") -
         if cause is not None and str(cause) not in msg:
             msg = f"{msg}\n{cause}"
         raise ConfigError(f"invalid configuration (overrides: {list(overrides)}):\n{msg}") from e
+    finally:
+        if backup is not None and backup.is_initialized():
+            restore_gh_from_backup(backup)
     from contrastalign.config.ranges import check_ranges
 
     check_ranges(cfg)  # values outside their fields' ranges (k=-1, tau=2), named key by key

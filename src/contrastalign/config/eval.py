@@ -20,3 +20,8 @@ class EvalConfig:
     first_sample: int = 0
     seed: int = 0  # seed of the noise draws (the same for every model)
     breakdown: bool = True
+    # After training: evaluate the final model again under each of these ``align/`` options (their
+    # defaults, in place of the run's ``align``), on the same settings and samples, into
+    # ``metrics.align_<option>.json`` and its per-sample tables beside ``metrics.json``
+    # (engine/build.py:evaluate; contrastalign-report reads them as the run with align=<option>).
+    align_also: list[str] = field(default_factory=list)

@@ -4,6 +4,9 @@
     train_s = fit(run)                          # the training loop (engine/trainer.py + hooks)
     metrics = evaluate(run, train_s)            # the final robustness evaluation, metrics.json
 
+``eval.align_also`` (a list of ``align/`` options) makes ``evaluate`` score the final model a
+second time with each, beside the first (``metrics.align_<option>.json``).
+
 ``train(cfg, run_dir, task_overrides)`` is the whole job (``contrastalign-train``): the config
 checks, the process group, the three steps above and the cleanup. Each ``build_*`` function
 makes one part from the config (detectron2's ``DefaultTrainer.build_*``): ``build_model`` (the
@@ -47,6 +50,9 @@ __all__ = [
     "fit",
     "evaluate",
     "train",
+    "align_alternatives",
+    "align_metrics_path",
+    "evaluate_with_align",
 ]
 
 # The required-value sentinel of trainer.init_from in the stage-2 sweeps (sweeps/*.yaml).
@@ -58,7 +64,8 @@ HPARAM_KEYS = ("fusion._target_", "tau", "k", "temperature", "seed", "trainer.lr
 class TrainingRun:
     """What ``build`` assembles; ``fit`` and ``evaluate`` use it. ``settings`` are the final
     evaluation's noise settings (``eval.noise``); ``logging`` is rank 0's ``LoggerHook`` (None
-    elsewhere); ``autocast`` the resolved ``trainer.autocast``."""
+    elsewhere); ``autocast`` the resolved ``trainer.autocast``; ``align_also`` the align nodes of
+    the second evaluations (``eval.align_also``)."""
 
     cfg: DictConfig
     run_dir: Path
@@ -74,6 +81,8 @@ class TrainingRun:
     autocast: str
     logging: LoggerHook | None = None
     t_start: float = field(default_factory=time.perf_counter)
+    # eval.align_also's composed align nodes, by option name (align_alternatives).
+    align_also: dict = field(default_factory=dict)
 
     @property
     def logger(self):
@@ -110,6 +119,56 @@ def check_config(cfg: DictConfig, task_overrides: list[str]) -> list:
     check_ranges(cfg)  # k=-1, tau=2, ...: refused before anything is built
     check_knobs(cfg, task_overrides)
     return [parse_noise(s, seed=int(cfg.eval.seed)) for s in cfg.eval.noise]
+
+
+def align_alternatives(cfg: DictConfig) -> dict[str, DictConfig]:
+    """The ``align`` node of each option in ``eval.align_also``, composed as ``align=<option>``
+    alone (its defaults), by option name. Refuses (``ValueError``) an unknown option, one named
+    twice, and one that is the run's own ``align`` (the model would be scored twice the same way).
+    A fusion without a camera branch has no alignment stage (``build_detector``): it warns and
+    returns {}, as there is nothing a second evaluation could change."""
+    import warnings
+
+    from hydra.utils import get_class
+
+    from contrastalign.config.compose import ConfigError, compose_config
+
+    names = [str(n) for n in (cfg.eval.get("align_also") or [])]
+    if not names:
+        return {}
+    doubled = sorted({n for n in names if names.count(n) > 1})
+    if doubled:
+        raise ValueError(
+            f"eval.align_also names {', '.join(doubled)} more than once; list each align option once"
+        )
+    if not get_class(str(cfg.fusion._target_)).needs_camera:
+        warnings.warn(
+            f"eval.align_also={names} is ignored: {str(cfg.fusion._target_).rsplit('.', 1)[-1]} has no camera "
+            "branch, so no alignment stage (every align option scores it the same)",
+            UserWarning,
+            stacklevel=2,
+        )
+        return {}
+    own = OmegaConf.to_container(cfg.align, resolve=True) if cfg.get("align") is not None else None
+    nodes = {}
+    for name in names:
+        try:
+            node = compose_config([f"align={name}"]).align
+        except ConfigError as e:
+            raise ValueError(f"eval.align_also: {name!r} is not an option of align/ ({e})") from e
+        if OmegaConf.to_container(node, resolve=True) == own:
+            raise ValueError(
+                f"eval.align_also: align={name} is the run's own align; the final evaluation already scores "
+                "it (list the other options, e.g. eval.align_also=[edges] with align=none)"
+            )
+        nodes[name] = node
+    return nodes
+
+
+def align_metrics_path(run_dir: Path, option: str) -> Path:
+    """Where ``evaluate`` writes the metrics of the second evaluation with ``align=<option>``:
+    ``<run>/metrics.align_<option>.json`` (its per-sample tables: ``.per_sample.npz`` beside it)."""
+    return Path(run_dir) / f"metrics.align_{option}.json"
 
 
 def build_model(cfg: DictConfig, info: DistInfo, init_state=None, camera_state=None) -> torch.nn.Module:
@@ -265,6 +324,7 @@ def build(
     info = info if info is not None else du.init_distributed(str(cfg.device))
     if settings is None:
         settings = [parse_noise(s, seed=int(cfg.eval.seed)) for s in cfg.eval.noise]
+    align_also = align_alternatives(cfg)  # a wrong option fails now, not after the training
     seed_everything(int(cfg.seed), info.rank, bool(cfg.trainer.deterministic))
     if info.is_main:
         check_output_dir(run_dir)
@@ -329,6 +389,7 @@ def build(
         autocast=autocast,
         logging=logging,
         t_start=t_start,
+        align_also=align_also,
     )
 
 
@@ -339,39 +400,33 @@ def fit(run: TrainingRun) -> float:
     return time.perf_counter() - t
 
 
-def evaluate(run: TrainingRun, train_s: float = float("nan")) -> dict:
-    """The final evaluation of the trained model under ``run.settings``: ``metrics.json`` and
-    ``per_sample.npz`` in the run directory, the hparams to the loggers, the table printed (rank
-    0). Returns the metrics (rank 0) or {}."""
+def _score(run: TrainingRun, progress: bool, logger=None, frames: int = 0) -> tuple[dict, dict]:
+    """``run_robustness`` of ``run.model`` under ``run.settings``: (metrics, per-sample tables),
+    complete on rank 0 ({} elsewhere)."""
     from contrastalign.engine.evaluate import run_robustness
-    from contrastalign.evaluation.bootstrap import save_tables
-    from contrastalign.evaluation.robustness import per_sample_path, write_metrics
-    from contrastalign.evaluation.table import format_metrics_table
 
-    cfg, info, out, model = run.cfg, run.info, run.run_dir, run.model
-    du.broadcast_module_state(model)
-    model.eval()
     tables: dict = {}
-    # Redrawn bars only clutter a log file or a cluster job's output.
-    progress = bool(cfg.trainer.progress) and sys.stderr.isatty()
     metrics = run_robustness(
-        lambda b: model(b),
-        cfg,
+        lambda b: run.model(b),
+        run.cfg,
         run.settings,
-        info.device,
-        logger=run.logger,
-        frames=int(cfg.logger.rerun_frames) if cfg.logger.rerun else 0,
+        run.info.device,
+        logger=logger,
+        frames=frames,
         progress=progress,
         tables=tables,
     )
-    if not info.is_main:
-        return metrics
-    metrics["run"] = {
+    return metrics, tables
+
+
+def _run_record(run: TrainingRun, train_s: float) -> dict:
+    cfg = run.cfg
+    return {
         "train_seconds": train_s,
         "total_seconds": time.perf_counter() - run.t_start,
         "steps": run.trainer.step,
-        "world_size": info.world_size,
-        "device": str(info.device),
+        "world_size": run.info.world_size,
+        "device": str(run.info.device),
         "overhead_fraction": run.trainer.timer.overhead_fraction(),
         "autocast": run.autocast,
         "channels_last": bool(cfg.trainer.channels_last),
@@ -379,18 +434,76 @@ def evaluate(run: TrainingRun, train_s: float = float("nan")) -> dict:
         "cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "threads": torch.get_num_threads(),
     }
-    write_metrics(metrics, out / "metrics.json")
-    save_tables(tables, per_sample_path(out / "metrics.json"))
-    if run.logger is not None:
-        run.logger.log_hparams(hparams(cfg), final_metrics(metrics))
-    echo("\n" + format_metrics_table(metrics))
-    echo(f"\nrun directory : {out}")
-    echo(f"metrics       : {out / 'metrics.json'}")
-    if cfg.logger.rerun:
-        echo(f"recording     : {out / 'recording.rrd'}   (view: rerun {out / 'recording.rrd'})")
-    if cfg.logger.tensorboard:
-        echo(f"tensorboard   : {out / 'tb'}   (view: tensorboard --logdir {out / 'tb'})")
+
+
+def evaluate(run: TrainingRun, train_s: float = float("nan")) -> dict:
+    """The final evaluation of the trained model under ``run.settings``: ``metrics.json`` and
+    ``per_sample.npz`` in the run directory, the hparams to the loggers, the table printed (rank
+    0); then, for each option of ``eval.align_also``, the same evaluation with that alignment
+    stage (``evaluate_with_align``). Returns the first evaluation's metrics (rank 0) or {}."""
+    from contrastalign.evaluation.bootstrap import save_tables
+    from contrastalign.evaluation.robustness import per_sample_path, write_metrics
+    from contrastalign.evaluation.table import format_metrics_table
+
+    cfg, info, out, model = run.cfg, run.info, run.run_dir, run.model
+    du.broadcast_module_state(model)
+    model.eval()
+    # Redrawn bars only clutter a log file or a cluster job's output.
+    progress = bool(cfg.trainer.progress) and sys.stderr.isatty()
+    frames = int(cfg.logger.rerun_frames) if cfg.logger.rerun else 0
+    metrics, tables = _score(run, progress, logger=run.logger, frames=frames)
+    if info.is_main:
+        metrics["run"] = _run_record(run, train_s)
+        write_metrics(metrics, out / "metrics.json")
+        save_tables(tables, per_sample_path(out / "metrics.json"))
+        if run.logger is not None:
+            run.logger.log_hparams(hparams(cfg), final_metrics(metrics))
+        echo("\n" + format_metrics_table(metrics))
+        echo(f"\nrun directory : {out}")
+        echo(f"metrics       : {out / 'metrics.json'}")
+        if cfg.logger.rerun:
+            echo(f"recording     : {out / 'recording.rrd'}   (view: rerun {out / 'recording.rrd'})")
+        if cfg.logger.tensorboard:
+            echo(f"tensorboard   : {out / 'tb'}   (view: tensorboard --logdir {out / 'tb'})")
+    for option, node in run.align_also.items():
+        evaluate_with_align(run, option, node, train_s, progress)  # every rank: the shards are gathered
+    if not info.is_main:
+        return metrics
     echo(f"wall time     : {time.perf_counter() - run.t_start:.0f} s (training {train_s:.0f} s)")
+    return metrics
+
+
+def evaluate_with_align(
+    run: TrainingRun, option: str, node: DictConfig, train_s: float = float("nan"), progress: bool = False
+) -> dict:
+    """The final evaluation again, with the alignment stage of ``node`` (``align=<option>``) in
+    place of the run's own, on the same settings and samples: ``align_metrics_path`` and its
+    per-sample tables (rank 0). The stage has no weights, so the detector's are the trained ones;
+    the run's own stage is put back afterwards. Returns the metrics (rank 0) or {}."""
+    from contrastalign.evaluation.bootstrap import save_tables
+    from contrastalign.evaluation.robustness import per_sample_path, write_metrics
+    from contrastalign.evaluation.table import format_metrics_table
+    from contrastalign.models.align import build_aligner
+
+    model = run.model
+    own = model.align
+    model.align = build_aligner(node).to(run.info.device).eval()
+    try:
+        metrics, tables = _score(run, progress)
+    finally:
+        model.align = own
+    if not run.info.is_main:
+        return metrics
+    metrics["run"] = {
+        **_run_record(run, train_s),
+        "align": option,
+        "align_config": OmegaConf.to_container(node),
+    }
+    path = align_metrics_path(run.run_dir, option)
+    write_metrics(metrics, path)
+    save_tables(tables, per_sample_path(path))
+    echo(f"\nalign={option} (eval.align_also), the same model:\n" + format_metrics_table(metrics))
+    echo(f"metrics       : {path}")
     return metrics
 
 
