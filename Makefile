@@ -17,10 +17,12 @@ DEMO_ARGS ?=
 # make sweep: stage 1, the LiDAR-only model (sweeps/lidar_pretrain.yaml) under $(PRETRAIN_DIR),
 # shared by every sweep and skipped when its checkpoint exists (delete it after changing the
 # bench preset); stage 2, sweeps/$(NAME).yaml from that checkpoint, under $(SWEEP_DIR).
-# ARGS go to stage 2, e.g. ARGS='hydra/launcher=joblib hydra.launcher.n_jobs=2'.
+# ARGS go to stage 2, e.g. ARGS='hydra/launcher=joblib hydra.launcher.n_jobs=2'; PRETRAIN_ARGS to
+# stage 1 (a data seed must be given to both: PRETRAIN_ARGS=data.seed=100 ARGS=data.seed=100).
 PRETRAIN_DIR ?= multirun/lidar_pretrain
 SWEEP_DIR ?= multirun/$(NAME)
 ARGS ?=
+PRETRAIN_ARGS ?=
 PRETRAIN_CKPT := $(PRETRAIN_DIR)/0/checkpoints/last.pt
 
 .PHONY: install test test-slow demo lint parity bench sweep report clean
@@ -59,9 +61,9 @@ bench: install
 	$(PY) benchmarks/run_all.py
 
 sweep: install
-	@test -f sweeps/$(NAME).yaml || { echo "make sweep: no sweep named '$(NAME)'; choose one of: $$(ls sweeps | sed 's/\.yaml$$//' | grep -v lidar_pretrain | tr '\n' ' ')" >&2; exit 2; }
+	@test -f sweeps/$(NAME).yaml || { echo "make sweep: no sweep named '$(NAME)'; choose one of: $$(cd sweeps && ls *.yaml | sed 's/\.yaml$$//' | grep -v lidar_pretrain | tr '\n' ' ')" >&2; exit 2; }
 	@if [ -f $(PRETRAIN_CKPT) ]; then echo "stage 1: reusing $(PRETRAIN_CKPT)"; else \
-		$(VENV)/bin/contrastalign-train -cd sweeps -cn lidar_pretrain hydra.sweep.dir=$(PRETRAIN_DIR); fi
+		$(VENV)/bin/contrastalign-train -cd sweeps -cn lidar_pretrain hydra.sweep.dir=$(PRETRAIN_DIR) $(PRETRAIN_ARGS); fi
 	$(VENV)/bin/contrastalign-train -cd sweeps -cn $(NAME) trainer.init_from=$(PRETRAIN_CKPT) hydra.sweep.dir=$(SWEEP_DIR) $(ARGS)
 
 clean:

@@ -73,10 +73,13 @@ def test_sweep_config_errors_exit_nonzero_and_write_nothing(tmp_path, args, name
     assert _not_hydras(tmp_path) == [], "a config error must not create run outputs"
 
 
-# One stage-2 sweep in the default suite; the other four (~10 s each) under `make test-slow`.
+# One stage-2 sweep in the default suite; the other five (~10 s each) under `make test-slow`.
 @pytest.mark.parametrize(
     "name",
-    ["robustness", *(pytest.param(n, marks=pytest.mark.slow) for n in ("modules", "tau", "k", "seeds"))],
+    [
+        "robustness",
+        *(pytest.param(n, marks=pytest.mark.slow) for n in ("modules", "tau", "k", "seeds", "alignment")),
+    ],
 )
 def test_stage_two_sweep_without_its_lidar_checkpoint_fails_with_the_recipe(tmp_path, name):
     """The bench sweeps set trainer.init_from: LIDAR_PRETRAIN_CHECKPOINT (BEVFusion's two stages): forgetting the
@@ -100,7 +103,7 @@ def test_make_sweep_rejects_an_unknown_name():
         ["make", "-s", "-o", "install", "sweep", "NAME=robustnes"], cwd=REPO, capture_output=True, text=True
     )
     assert r.returncode == 2, r.stderr
-    assert "no sweep named 'robustnes'; choose one of: k modules robustness seeds tau" in r.stderr, r.stderr
+    assert "no sweep named 'robustnes'; choose one of: alignment k modules robustness seeds tau" in r.stderr, r.stderr
 
 
 FUSIONS = sorted(
