@@ -236,28 +236,52 @@ def build_optimizer(cfg: DictConfig, model: torch.nn.Module):
     return optimizer, scheduler
 
 
-def _make_loggers(cfg: DictConfig, run_dir: Path):
-    def make() -> list:
+def _make_loggers(cfg: DictConfig, run_dir: Path, resumed: bool = False):
+    """``make(restored) -> loggers`` for ``LoggerHook``. A fresh run writes ``recording.rrd``
+    (removing the parts of an earlier run's recording: the files are one run's). A resumed run
+    keeps every file there and continues the recording in the next ``recording.<n>.rrd``, with
+    the id the checkpoint stored (``restored``), else the first file's; TensorBoard appends an
+    events file of its own to ``tb/`` either way."""
+
+    def make(restored: dict) -> list:
         loggers = []
         if cfg.logger.tensorboard:
             from contrastalign.viz.tensorboard import TensorBoardLogger
 
             loggers.append(TensorBoardLogger(run_dir / "tb"))
         if cfg.logger.rerun:
-            from contrastalign.viz.rerun import RerunLogger
+            from contrastalign.viz.rerun import RerunLogger, recording_files, recording_id_of
 
-            loggers.append(RerunLogger(run_dir / "recording.rrd", max_frames=10**9))
+            files = recording_files(run_dir)
+            if not resumed:
+                for stale in files[1:]:
+                    stale.unlink()
+                path, rid = run_dir / "recording.rrd", None
+            else:
+                path = run_dir / (f"recording.{len(files)}.rrd" if files else "recording.rrd")
+                rid = restored.get("rerun_recording_id") or (recording_id_of(files[0]) if files else None)
+                if files and rid is None:
+                    import warnings
+
+                    warnings.warn(
+                        f"the checkpoint stores no rerun recording id and {files[0]} cannot be read, so {path} "
+                        "starts a recording of its own (the viewer shows the two side by side)",
+                        UserWarning,
+                        stacklevel=2,
+                    )
+            loggers.append(RerunLogger(path, max_frames=10**9, recording_id=rid))
         return loggers
 
     return make
 
 
 def build_hooks(
-    cfg: DictConfig, model: torch.nn.Module, val_set, info: DistInfo, run_dir: Path
+    cfg: DictConfig, model: torch.nn.Module, val_set, info: DistInfo, run_dir: Path, resumed: bool = False
 ) -> tuple[list[Hook], LoggerHook | None]:
     """The training hooks, in their order, and rank 0's ``LoggerHook`` (first, so the others
     find ``trainer.logger``). The periodic evaluation scores ``trainer.eval_samples`` of
-    ``val_set`` (mAP, NDS) every ``trainer.eval_every`` steps."""
+    ``val_set`` (mAP, NDS) every ``trainer.eval_every`` steps. ``resumed``: the run continues a
+    checkpoint, and its recording continues the one already in ``run_dir``."""
     from contrastalign.engine.evaluate import gather_results, predict_split
     from contrastalign.evaluation.robustness import evaluate_setting
 
@@ -281,7 +305,7 @@ def build_hooks(
         m = evaluate_setting(merged, with_breakdown=False)
         return {"mAP": m["mAP"], "NDS": m["NDS"]}
 
-    logging = LoggerHook(_make_loggers(cfg, run_dir)) if info.is_main else None
+    logging = LoggerHook(_make_loggers(cfg, run_dir, resumed)) if info.is_main else None
     hooks: list[Hook] = [logging] if logging is not None else []
     # EvalHook before CheckpointHook: a checkpoint at an evaluation step holds its best mAP.
     if val_set is not None:
@@ -355,7 +379,7 @@ def build(
     optimizer, scheduler = build_optimizer(cfg, model)
     sampler = ResumableSampler(train_set, info.world_size, info.rank, shuffle=True, seed=int(cfg.seed))
     val_set = build_dataset(cfg, "val", train=False) if cfg.trainer.eval_every > 0 else None
-    hooks, logging = build_hooks(cfg, model, val_set, info, run_dir)
+    hooks, logging = build_hooks(cfg, model, val_set, info, run_dir, resumed=resume_state is not None)
     trainer = Trainer(
         model,
         optimizer,
@@ -462,7 +486,10 @@ def evaluate(run: TrainingRun, train_s: float = float("nan")) -> dict:
         echo(f"\nrun directory : {out}")
         echo(f"metrics       : {out / 'metrics.json'}")
         if cfg.logger.rerun:
-            echo(f"recording     : {out / 'recording.rrd'}   (view: rerun {out / 'recording.rrd'})")
+            from contrastalign.viz.rerun import recording_files
+
+            files = " ".join(str(p) for p in recording_files(out)) or str(out / "recording.rrd")
+            echo(f"recording     : {files}   (view: rerun {files})")
         if cfg.logger.tensorboard:
             echo(f"tensorboard   : {out / 'tb'}   (view: tensorboard --logdir {out / 'tb'})")
     for option, node in run.align_also.items():

@@ -56,21 +56,36 @@ class Hook:
 
 class LoggerHook(Hook):
     """The run's loggers (TensorBoard, rerun) as one ``viz.logger.MultiLogger``, opened when
-    training starts (``make_loggers() -> list of loggers``) and handed to the other hooks as
-    ``trainer.logger``: register it first. They stay open after training, for the final
+    training starts (``make_loggers(restored) -> list of loggers``) and handed to the other hooks
+    as ``trainer.logger``: register it first. They stay open after training, for the final
     evaluation's frames and the hparams; ``close()`` them when the run ends, also after a
-    failure (what was logged up to it stays readable)."""
+    failure (what was logged up to it stays readable).
 
-    def __init__(self, make_loggers: Callable[[], list]):
+    Its checkpointed state is the rerun recording's id (``rerun_recording_id``): a resumed run
+    gets it back as ``restored`` and continues that recording in a file of its own."""
+
+    def __init__(self, make_loggers: Callable[[dict], list]):
         self.make_loggers = make_loggers
         self.logger = None
+        self.restored: dict[str, Any] = {}
 
     def before_train(self) -> None:
         if self.logger is None:
             from contrastalign.viz.logger import MultiLogger
 
-            self.logger = MultiLogger(self.make_loggers())
+            self.logger = MultiLogger(self.make_loggers(self.restored))
         self.trainer.logger = self.logger
+
+    def state_dict(self) -> dict[str, Any]:
+        loggers = self.logger.loggers if self.logger is not None else []
+        for lg in loggers:
+            if hasattr(lg, "flush"):
+                lg.flush()  # a checkpoint is being written: the recording up to it goes to disk
+        ids = [lg.recording_id for lg in loggers if hasattr(lg, "recording_id")]
+        return {"rerun_recording_id": ids[0]} if ids else {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.restored = dict(state)
 
     def close(self) -> None:
         if self.logger is not None:

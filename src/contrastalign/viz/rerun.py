@@ -31,7 +31,15 @@ import rerun.blueprint as rrb
 
 from contrastalign.classes import CAMERAS, CLASS_COLORS, CLASSES
 
-__all__ = ["RerunRecorder", "RerunLogger", "default_blueprint", "camera_image_from_camera", "bev_to_rgb"]
+__all__ = [
+    "RerunRecorder",
+    "RerunLogger",
+    "recording_files",
+    "recording_id_of",
+    "default_blueprint",
+    "camera_image_from_camera",
+    "bev_to_rgb",
+]
 
 
 def default_blueprint(cam_names=CAMERAS, bev_names=("camera", "lidar", "fused", "heatmap")) -> rrb.Blueprint:
@@ -301,13 +309,59 @@ class RerunRecorder:
         self.rec.disconnect()
 
 
-class RerunLogger:
-    """The ``Logger`` interface over a ``RerunRecorder`` (one ``recording.rrd`` per run)."""
+def recording_files(run_dir: str | Path) -> list[Path]:
+    """A run's recording files in the order they were written: ``recording.rrd``, then one
+    ``recording.<n>.rrd`` per resume (n = 1, 2, ...), all parts of one recording (one id)."""
+    run_dir = Path(run_dir)
+    parts = []
+    for p in run_dir.glob("recording.*.rrd"):
+        n = p.name[len("recording.") : -len(".rrd")]
+        if n.isdigit():
+            parts.append((int(n), p))
+    first = [run_dir / "recording.rrd"] if (run_dir / "recording.rrd").exists() else []
+    return first + [p for _, p in sorted(parts)]
 
-    def __init__(self, path: str | Path, max_frames: int = 4):
-        self.recorder = RerunRecorder(path)
+
+def recording_id_of(path: str | Path) -> str | None:
+    """The recording id stored in an .rrd file, or None where it cannot be read (e.g. a file cut
+    short when its run was killed)."""
+    import warnings
+
+    import rerun.chunk as rc
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "no footer": a file written by a stream, still readable
+            entries = rc.RrdReader(str(path)).recordings()
+    except (OSError, RuntimeError, ValueError):
+        return None
+    return entries[0].recording_id if entries else None
+
+
+class RerunLogger:
+    """The ``Logger`` interface over a ``RerunRecorder`` (one recording per run).
+
+    ``recording_id``: continue that recording (a resumed run writes its own file,
+    ``recording.<n>.rrd``, with the first file's id: the viewer opens the files as one recording,
+    ``rerun recording.rrd recording.1.rrd``); None starts a new one."""
+
+    def __init__(self, path: str | Path, max_frames: int = 4, recording_id: str | None = None):
+        self.recorder = RerunRecorder(path, recording_id=recording_id)
         self.max_frames = int(max_frames)
         self.last_step = 0
+
+    @property
+    def path(self) -> Path:
+        return self.recorder.path
+
+    @property
+    def recording_id(self) -> str:
+        return str(self.recorder.rec.get_recording_id())
+
+    def flush(self) -> None:
+        """Write what is logged so far to the file (at each checkpoint: what a resumed run's
+        recording continues from is then on disk)."""
+        self.recorder.rec.flush()
 
     def log_scalars(self, scalars: dict[str, float], step: int) -> None:
         self.last_step = max(self.last_step, int(step))
