@@ -153,6 +153,24 @@ class EdgeAligner:
         return est
 
 
+class _Levels:
+    """``levels[k][c]``: camera c's ``ImageEdges`` at blur level k, each level built on first
+    use (a frame left as told needs its fine level only)."""
+
+    def __init__(self, build, n: int) -> None:
+        self._build = build
+        self._levels: list[list | None] = [None] * n
+
+    def __len__(self) -> int:
+        return len(self._levels)
+
+    def __getitem__(self, k: int) -> list:
+        k = k % len(self._levels)
+        if self._levels[k] is None:
+            self._levels[k] = self._build(k)
+        return self._levels[k]
+
+
 class _Run:
     """The state of one frame's estimate."""
 
@@ -173,9 +191,9 @@ class _Run:
         self.fine = len(self.levels) - 1
 
     # ------------------------------------------------------------------ evidence
-    def _image_levels(self):
+    def _image_levels(self) -> _Levels:
         cfg, frame = self.cfg, self.frame
-        levels = [[None] * self.C for _ in cfg.blur]
+        greys: list[np.ndarray | None] = [None] * self.C
         for c in range(self.C):
             name = frame.cam_names[c] if c < len(frame.cam_names) else str(c)
             if not frame.image_valid[c]:
@@ -184,15 +202,22 @@ class _Run:
             img = np.asarray(frame.images[c])
             if not np.all(np.isfinite(img)):
                 self.warnings.append(f"{name}: the image has non-finite pixels; they count as black")
-            g = grey(img)
-            for k, b in enumerate(cfg.blur):
-                levels[k][c] = image_edges(g, b * self.unit, cfg.edge_keep, self.factor)
-            if len(levels[-1][c]) == 0:
+            greys[c] = grey(img)
+
+        def build(k: int) -> list:
+            b = cfg.blur[k] * self.unit
+            return [None if g is None else image_edges(g, b, cfg.edge_keep, self.factor) for g in greys]
+
+        levels = _Levels(build, len(cfg.blur))
+        fine = levels[len(cfg.blur) - 1]
+        for c in range(self.C):
+            if fine[c] is not None and len(fine[c]) == 0:
+                name = frame.cam_names[c] if c < len(frame.cam_names) else str(c)
                 self.warnings.append(
                     f"{name}: the image has no edges (black, flat or night without contrast); kept the told calibration"
                 )
-                for k in range(len(cfg.blur)):
-                    levels[k][c] = None
+                greys[c] = None
+                fine[c] = None
         return levels
 
     def sigma(self, kind: str) -> float:

@@ -185,16 +185,10 @@ def image_edges(
     h, w = mag.shape
     pad = np.pad(mag, 1)
     is_max = np.zeros((h, w), bool)
-    offset = np.zeros((h, w))
     for k, (dy, dx) in enumerate(_OFFSETS):
         a = pad[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]  # the neighbour along +direction
         b = pad[1 - dy : 1 - dy + h, 1 - dx : 1 - dx + w]
-        m = (q == k) & (mag >= a) & (mag > b)
-        is_max |= m
-        den = a - 2.0 * mag + b
-        with np.errstate(divide="ignore", invalid="ignore"):
-            s = np.where(den < 0, 0.5 * (b - a) / den, 0.0)
-        offset = np.where(m, np.clip(s, -0.5, 0.5), offset)
+        is_max |= (q == k) & (mag >= a) & (mag > b)
     n_keep = int(keep * mag.size)
     top = (
         float(np.partition(mag.ravel(), mag.size - n_keep)[mag.size - n_keep])
@@ -212,8 +206,16 @@ def image_edges(
         # half its cost; the scorer measures the exact distance to the edge it names.
         _, (iy, ix) = ndimage.distance_transform_cdt(~edge, metric="chessboard", return_indices=True)
         nearest = table[iy, ix]
-    dirs = _OFFSETS[q[ey, ex]].astype(np.float64)
-    s = offset[ey, ex]
+    # Sub-pixel position along the gradient direction: the vertex of the parabola through the
+    # magnitudes of the edge pixel and its two neighbours (computed at the edge pixels only).
+    offsets = _OFFSETS[q[ey, ex]]
+    dirs = offsets.astype(np.float64)
+    m0 = mag[ey, ex]
+    a = pad[1 + ey + offsets[:, 0], 1 + ex + offsets[:, 1]]
+    b = pad[1 + ey - offsets[:, 0], 1 + ex - offsets[:, 1]]
+    den = a - 2.0 * m0 + b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.clip(np.where(den < 0, 0.5 * (b - a) / den, 0.0), -0.5, 0.5)
     # Centre of table pixel x is image pixel (x + 0.5) * factor - 0.5.
     x = (ex + s * dirs[:, 1] + 0.5) * factor - 0.5
     y = (ey + s * dirs[:, 0] + 0.5) * factor - 0.5
