@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
-from contrastalign.config.align import EdgeAlignConfig
+from contrastalign.config.align import ContrastiveAlignConfig, EdgeAlignConfig
 from contrastalign.config.backbone import BackboneConfig, SwinTBackboneConfig, TinyBackboneConfig
 from contrastalign.config.data import AugmentConfig, NuScenesDataConfig, SyntheticDataConfig
 from contrastalign.config.eval import EvalConfig
@@ -297,6 +297,18 @@ RANGES: dict[type, dict[str, Range]] = {
         "camera_rotation_range_deg": Range(0, 90, why="each camera's rotation grid's half-width (degrees)"),
         "aligned_rate": unit("the told share of edge points on edges above which no wide search runs"),
         "min_features": COUNT,
+    },
+    ContrastiveAlignConfig: {
+        "embed_dim": CHANNELS,
+        "image_channels": CHANNELS,
+        "point_hidden": CHANNELS,
+        "temperature": positive("the InfoNCE temperature of the candidate scores"),
+        "margin": Range(0, 2, why="the mean-cosine gain over the told calibration a camera's estimate needs"),
+        "camera_rotation_range_deg": Range(0, 90, why="each camera's rotation grid's half-width (degrees)"),
+        "translation_range_m": at_least(0, "the shared translation grid's half-width (m)"),
+        "max_points": COUNT,
+        "min_points": COUNT,
+        "max_width": at_least(16, "the widest image processed at full size (px)"),
     },
     NoiseConfig: {
         "severity": Range(1, 5, why="a benchmark severity"),

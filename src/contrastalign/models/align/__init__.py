@@ -7,10 +7,13 @@ its own LiDAR and images, and hand the corrected calibration to the rest of the 
 - ``scorer.py``: the score of candidate calibrations, vectorised.
 - ``search.py``: grid local maxima, compass search.
 - ``edges.py``: ``EdgeAligner``, the training-free estimator (``align=edges``).
+- ``contrastive.py``: ``ContrastiveAligner``, the learned estimator (``align=contrastive``):
+  LiDAR point and image features scored at each candidate's projections, trained with InfoNCE.
 - ``types.py``: ``AlignFrame`` (what an aligner may read) and ``AlignmentEstimate``.
 - ``stage.py``: the detector's first stage (``align=none|edges``).
 """
 
+from contrastalign.models.align.contrastive import ContrastiveAlign, ContrastiveAligner
 from contrastalign.models.align.edges import AlignmentWarning, EdgeAligner
 from contrastalign.models.align.stage import AlignOutput, AlignStage, EdgeAlign, NoAlign
 from contrastalign.models.align.types import AlignFrame, AlignmentEstimate
@@ -21,6 +24,8 @@ __all__ = [
     "AlignmentWarning",
     "AlignOutput",
     "AlignStage",
+    "ContrastiveAlign",
+    "ContrastiveAligner",
     "EdgeAlign",
     "EdgeAligner",
     "NoAlign",
