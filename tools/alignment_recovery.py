@@ -6,6 +6,11 @@ measure), before and after, per noise setting.
         clean 'spatial:graphbev_code' 'spatial:dong2023:3' 'spatial:rot_deg=1,trans_m=0' temporal:3
     .venv/bin/python tools/alignment_recovery.py --real ../shared/data/nuscenes-mini2 --draws 20 \\
         'spatial:graphbev_code' 'spatial:dong2023:3'
+    .venv/bin/python tools/alignment_recovery.py --estimator contrastive --n 100 --set data.seed=100 \\
+        --set data.cache_dir=null --out contrastive.json 'spatial:dong2023:3' clean
+
+``--estimator`` picks the aligner (``align=edges``, the default, or ``align=contrastive``, whose
+weights are ``align.weights``); ``--align`` overrides go to the chosen one.
 
 Synthetic: the bench preset's val split (``--set`` adds Hydra overrides, e.g. ``data.seed=100``).
 Real (``--real ROOT``): every keyframe of a raw-layout nuScenes folder, each corrupted ``--draws``
@@ -77,6 +82,9 @@ def main(argv=None) -> int:
     ap.add_argument("--n", type=int, default=120, help="synthetic val samples")
     ap.add_argument("--first", type=int, default=0, help="first synthetic val sample")
     ap.add_argument("--set", action="append", default=[], help="a Hydra override (repeatable)")
+    ap.add_argument(
+        "--estimator", choices=("edges", "contrastive"), default="edges", help="the aligner (align=...)"
+    )
     ap.add_argument("--align", action="append", default=[], help="an align.* override, e.g. share=shared")
     ap.add_argument("--real", default=None, help="a raw-layout nuScenes root (its keyframes)")
     ap.add_argument("--version", default="v1.0-mini")
@@ -88,7 +96,13 @@ def main(argv=None) -> int:
 
     align_over = [f"align.{a}" for a in args.align]
     cfg = compose_config(
-        ["preset=bench", "align=edges", f"data.num_val={args.first + max(args.n, 1)}", *args.set, *align_over]
+        [
+            "preset=bench",
+            f"align={args.estimator}",
+            f"data.num_val={args.first + max(args.n, 1)}",
+            *args.set,
+            *align_over,
+        ]
     )
     aligner = build_aligner(cfg.align)
     if args.real:
@@ -99,7 +113,12 @@ def main(argv=None) -> int:
     else:
         source = build_source(cfg.data, "val")
         jobs = [(i, None) for i in range(args.first, args.first + args.n)]
-    result = {"settings": {}, "overrides": args.set + align_over, "real": args.real}
+    result = {
+        "settings": {},
+        "overrides": args.set + align_over,
+        "real": args.real,
+        "estimator": args.estimator,
+    }
     print(
         f"{'setting':32s} {'frames':>6s} {'before med':>10s} {'p90':>7s} {'after med':>10s} {'p90':>7s} {'>1px':>6s} {'s/frame':>8s}"
     )
