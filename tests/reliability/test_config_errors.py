@@ -103,7 +103,9 @@ def test_make_sweep_rejects_an_unknown_name():
         ["make", "-s", "-o", "install", "sweep", "NAME=robustnes"], cwd=REPO, capture_output=True, text=True
     )
     assert r.returncode == 2, r.stderr
-    assert "no sweep named 'robustnes'; choose one of: alignment k modules robustness seeds tau" in r.stderr, r.stderr
+    assert (
+        "no sweep named 'robustnes'; choose one of: alignment k modules robustness seeds tau" in r.stderr
+    ), r.stderr
 
 
 FUSIONS = sorted(

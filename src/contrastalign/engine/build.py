@@ -123,8 +123,9 @@ def check_config(cfg: DictConfig, task_overrides: list[str]) -> list:
 
 def align_alternatives(cfg: DictConfig) -> dict[str, DictConfig]:
     """The ``align`` node of each option in ``eval.align_also``, composed as ``align=<option>``
-    alone (its defaults), by option name. Refuses (``ValueError``) an unknown option, one named
-    twice, and one that is the run's own ``align`` (the model would be scored twice the same way).
+    alone (its defaults), by option name, each built once as a check. Refuses (``ValueError``) an
+    unknown option, one named twice, and one that is the run's own ``align`` (the model would be
+    scored twice the same way); a stage that cannot be built raises its own error.
     A fusion without a camera branch has no alignment stage (``build_detector``): it warns and
     returns {}, as there is nothing a second evaluation could change."""
     import warnings
@@ -161,6 +162,11 @@ def align_alternatives(cfg: DictConfig) -> dict[str, DictConfig]:
                 f"eval.align_also: align={name} is the run's own align; the final evaluation already scores "
                 "it (list the other options, e.g. eval.align_also=[edges] with align=none)"
             )
+        # Built once now, so that a stage that cannot be built (e.g. missing weights) fails before
+        # the training rather than after it.
+        from contrastalign.models.align import build_aligner
+
+        build_aligner(node)
         nodes[name] = node
     return nodes
 
