@@ -4,6 +4,7 @@
     .venv/bin/python tools/paired.py RUN/metrics.json RUN/eval/<date>_<time>/metrics.json
     .venv/bin/python tools/paired.py RUN/metrics.json RUN/metrics.align_edges.json    # eval.align_also=[edges]
     .venv/bin/python tools/paired.py A B --replicates 2000 --seed 1 --json out.json
+    .venv/bin/python tools/paired.py A B --pair clean=spatial/graphbev_code   # A's clean vs B's noisy
 
 Each argument is a run directory (its ``metrics.json``) or a metrics file; the per-sample match
 tables are read from beside it (``per_sample.npz``, or ``<name>.per_sample.npz`` for an
@@ -14,7 +15,9 @@ which the report cannot tell apart (an evaluation directory is not a training ru
 For every setting both evaluations have, on the same val samples (matched by token), it prints
 mAP of A, mAP of B, and B - A with its paired 95 % percentile interval: every resample draws the
 same samples for both (``evaluation/bootstrap.py``). The interval reflects which samples were
-evaluated, not the spread between training runs.
+evaluated, not the spread between training runs. ``--pair SA=SB`` (repeatable) compares A's
+setting SA with B's setting SB instead, on the same samples: e.g. how much of its clean mAP a model
+keeps under a corruption with an alignment stage (A = the model without it, B = with it).
 """
 
 from __future__ import annotations
@@ -47,10 +50,19 @@ def tables_of(arg: str) -> tuple[Path, dict]:
     return metrics, load_tables(npz)
 
 
-def compare(a: dict, b: dict, replicates: int, seed: int) -> list[dict]:
+def compare(
+    a: dict, b: dict, replicates: int, seed: int, pairs: list[tuple[str, str]] | None = None
+) -> list[dict]:
+    """Rows of B - A per setting both have, or per ``(setting of A, setting of B)`` in ``pairs``."""
     rows = []
-    for setting in [s for s in a if s in b]:
-        ta, tb = a[setting], b[setting]
+    if pairs is None:
+        pairs = [(s, s) for s in a if s in b]
+    for sa, sb in pairs:
+        for name, side, tables in ((sa, "A", a), (sb, "B", b)):
+            if name not in tables:
+                raise SystemExit(f"paired: {side} has no setting {name!r}; it has {sorted(tables)}")
+        setting = sa if sa == sb else f"{sa} -> {sb}"
+        ta, tb = a[sa], b[sb]
         order = np.sort(ta.tokens)
         if not np.array_equal(order, np.sort(tb.tokens)):
             rows.append({"setting": setting, "error": "evaluated on different samples"})
@@ -81,21 +93,34 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--replicates", type=int, default=1000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None, help="also write the rows to this file")
+    ap.add_argument(
+        "--pair",
+        action="append",
+        default=None,
+        metavar="SA=SB",
+        help="compare A's setting SA with B's setting SB (repeatable), e.g. clean=spatial/graphbev_code",
+    )
     args = ap.parse_args(argv)
+    pairs = None
+    if args.pair:
+        bad = [p for p in args.pair if p.count("=") != 1 or "" in p.split("=")]
+        if bad:
+            raise SystemExit(f"paired: --pair takes SETTING_A=SETTING_B, got {bad}")
+        pairs = [tuple(p.split("=")) for p in args.pair]
     ma, ta = tables_of(args.a)
     mb, tb = tables_of(args.b)
-    rows = compare(ta, tb, args.replicates, args.seed)
+    rows = compare(ta, tb, args.replicates, args.seed, pairs)
     if not rows:
         raise SystemExit(f"paired: {ma} and {mb} share no setting")
     print(f"A = {ma}\nB = {mb}\n{args.replicates} paired resamples of the val samples, seed {args.seed}")
-    print(f"{'setting':34s} {'n':>5s} {'mAP A':>7s} {'mAP B':>7s} {'B - A':>7s}  95 % interval")
+    print(f"{'setting':46s} {'n':>5s} {'mAP A':>7s} {'mAP B':>7s} {'B - A':>7s}  95 % interval")
     for r in rows:
         if "error" in r:
-            print(f"{r['setting']:34s} {r['error']}")
+            print(f"{r['setting']:46s} {r['error']}")
             continue
         lo, hi = r["ci95"]
         print(
-            f"{r['setting']:34s} {r['samples']:5d} {100 * r['map_a']:7.1f} {100 * r['map_b']:7.1f} "
+            f"{r['setting']:46s} {r['samples']:5d} {100 * r['map_a']:7.1f} {100 * r['map_b']:7.1f} "
             f"{100 * r['diff']:+7.1f}  [{100 * lo:+.1f}, {100 * hi:+.1f}]"
         )
     if args.json:

@@ -71,3 +71,29 @@ def test_evaluations_without_per_sample_tables_are_refused(tmp_path):
     (tmp_path / "old" / "metrics.json").write_text("{}")
     with pytest.raises(SystemExit, match="no per-sample tables"):
         tool.main([str(tmp_path / "old"), str(tmp_path / "old")])
+
+
+def test_a_pair_compares_one_setting_of_a_with_another_of_b(tmp_path):
+    tool = _tool()
+    gts, good = _evaluation(0, 0.3)
+    _, bad = _evaluation(0, 1.5)
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir(), b.mkdir()
+    (a / "metrics.json").write_text("{}")
+    (b / "metrics.json").write_text("{}")
+    save_tables({"clean": match_table(gts, good), "spatial/x": match_table(gts, bad)}, a / "per_sample.npz")
+    save_tables({"clean": match_table(gts, bad), "spatial/x": match_table(gts, good)}, b / "per_sample.npz")
+    out = tmp_path / "o.json"
+    assert (
+        tool.main([str(a), str(b), "--pair", "clean=spatial/x", "--replicates", "50", "--json", str(out)])
+        == 0
+    )
+    (row,) = json.loads(out.read_text())["rows"]
+    # A's clean and B's spatial/x hold the same predictions: every paired resample differs by 0.
+    assert row["setting"] == "clean -> spatial/x"
+    assert row["map_a"] == pytest.approx(evaluate(gts, good).mean_ap, abs=1e-12)
+    assert row["diff"] == 0 and row["ci95"] == [0.0, 0.0]
+    with pytest.raises(SystemExit, match="B has no setting 'temporal/y'"):
+        tool.main([str(a), str(b), "--pair", "clean=temporal/y"])
+    with pytest.raises(SystemExit, match="SETTING_A=SETTING_B"):
+        tool.main([str(a), str(b), "--pair", "clean"])
