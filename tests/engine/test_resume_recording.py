@@ -20,11 +20,12 @@ from contrastalign.engine.build import _make_loggers
 from contrastalign.engine.checkpoint import load_checkpoint
 from contrastalign.viz.rerun import recording_files, recording_id_of
 
-N = 3  # interrupt after the checkpoint at step N of 2N
+N = 3  # a checkpoint every N steps; the interrupt comes after the first one
+TOTAL = 8 * N  # steps enough after it that a loaded machine cannot finish before the interrupt
 ARGS = [
     *TINY,
     "trainer.deterministic=true",
-    f"trainer.max_steps={2 * N}",
+    f"trainer.max_steps={TOTAL}",
     f"trainer.checkpoint_every={N}",
     "eval.max_samples=2",
     "trainer.progress=false",
@@ -39,9 +40,10 @@ def _steps_and_values(path: Path, entity: str) -> dict[int, float]:
     return {int(s): float(v[0]) for s, v in zip(steps, values)}
 
 
-def _interrupt_after_checkpoint(run_dir: Path, timeout: float = 240) -> None:
-    """Ctrl-C (SIGINT) once the step-N checkpoint exists: the run stops part-way, its loggers
-    closed on the way out, as after a user's interrupt."""
+def _interrupt_after_checkpoint(run_dir: Path, timeout: float = 240) -> int:
+    """Ctrl-C (SIGINT) once a checkpoint exists: the run stops part-way, its loggers closed on the
+    way out, as after a user's interrupt. Returns the step of the last checkpoint written (N, or a
+    later multiple of N where the signal came late), the step a resume continues from."""
     ckpt = run_dir / "checkpoints" / "last.pt"
     proc = subprocess.Popen(
         [bin_path("contrastalign-train"), *ARGS, f"hydra.run.dir={run_dir}"],
@@ -66,7 +68,9 @@ def _interrupt_after_checkpoint(run_dir: Path, timeout: float = 240) -> None:
             proc.wait(timeout=30)
         proc.stdout.close()
     assert proc.returncode != 0, "the run finished before the interrupt; nothing to resume"
-    assert load_checkpoint(ckpt)["step"] == N
+    step = int(load_checkpoint(ckpt)["step"])
+    assert step % N == 0 and N <= step < TOTAL
+    return step
 
 
 def _tensorboard_losses(tb: Path) -> dict[int, float]:
@@ -79,12 +83,12 @@ def _tensorboard_losses(tb: Path) -> dict[int, float]:
 
 def test_a_resumed_run_continues_the_recording_in_a_second_file(tmp_path):
     run_dir = tmp_path / "run"
-    _interrupt_after_checkpoint(run_dir)
+    S = _interrupt_after_checkpoint(run_dir)
     first = run_dir / "recording.rrd"
     rid = recording_id_of(first)
     assert rid is not None
     before = _steps_and_values(first, "/" + LOSS)
-    assert set(range(1, N + 1)) <= set(before), sorted(before)
+    assert set(range(1, S + 1)) <= set(before), sorted(before)
 
     r = run_cli("contrastalign-train", [*ARGS, "trainer.resume=auto", f"hydra.run.dir={run_dir}"])
     assert r.returncode == 0, describe(r)
@@ -93,11 +97,11 @@ def test_a_resumed_run_continues_the_recording_in_a_second_file(tmp_path):
     assert recording_id_of(run_dir / "recording.1.rrd") == rid  # one recording in the viewer
     assert _steps_and_values(first, "/" + LOSS) == before  # the first file was not touched
     after = _steps_and_values(run_dir / "recording.1.rrd", "/" + LOSS)
-    assert sorted(after) == list(range(N + 1, 2 * N + 1))
+    assert sorted(after) == list(range(S + 1, TOTAL + 1))
 
     tb = _tensorboard_losses(run_dir / "tb")
-    for step in range(1, 2 * N + 1):
-        got = before[step] if step <= N else after[step]
+    for step in range(1, TOTAL + 1):
+        got = before[step] if step <= S else after[step]
         assert got == pytest.approx(tb[step], rel=1e-6), step
 
     # rerun's own tool merges the files by recording id: one recording holding every step.
@@ -110,7 +114,7 @@ def test_a_resumed_run_continues_the_recording_in_a_second_file(tmp_path):
     )
     assert m.returncode == 0, m.stderr
     assert recording_id_of(merged) == rid
-    assert set(_steps_and_values(merged, "/" + LOSS)) == set(range(1, 2 * N + 1))
+    assert set(_steps_and_values(merged, "/" + LOSS)) == set(range(1, TOTAL + 1))
 
 
 def test_a_fresh_run_starts_one_recording_and_removes_an_earlier_runs_parts(tmp_path):

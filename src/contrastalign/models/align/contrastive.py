@@ -345,7 +345,7 @@ def load_scorer(path: str | Path, arch: dict | None = None) -> tuple[Contrastive
         stored = dict(blob["arch"])
         state = blob["state_dict"]
     except Exception as e:  # a truncated zip, a pickle of objects, a dict without our keys
-        # The first sentence only: torch's own advice (weights_only=False) is not ours to give.
+        # The first sentence only: torch's own advice (to turn the safe loading off) is not ours to give.
         why = str(e).strip().split("\n")[0].split(". ")[0]
         raise AlignWeightsError(
             f"{path} is not an align=contrastive weights file ({type(e).__name__}: {why}); {how}"
