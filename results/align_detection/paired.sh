@@ -7,15 +7,15 @@ F=$1
 R=/work/runs/det_$F
 O=results/align_detection/$F
 mkdir -p $O
-cp $R/eval_none/metrics.json $O/none.metrics.json; cp $R/eval_none/per_sample.npz $O/none.per_sample.npz
-cp $R/eval_edges/metrics.json $O/edges.metrics.json; cp $R/eval_edges/per_sample.npz $O/edges.per_sample.npz
+cp $R/eval_none/metrics.json $O/none.json; cp $R/eval_none/per_sample.npz $O/none.per_sample.npz
+cp $R/eval_edges/metrics.json $O/edges.json; cp $R/eval_edges/per_sample.npz $O/edges.per_sample.npz
 P=".venv/bin/python tools/paired.py"
 # align=edges against align=none, setting by setting
-$P $O/none.metrics.json $O/edges.metrics.json --json $O/paired_edges_none.json
+$P $O/none.json $O/edges.json --json $O/paired_edges_none.json
 # its clean mAP without the stage against its noisy mAP with it
-$P $O/none.metrics.json $O/edges.metrics.json --pair clean=spatial/graphbev_code --pair clean=temporal/camera_lag_s3 \
+$P $O/none.json $O/edges.json --pair clean=spatial/graphbev_code --pair clean=temporal/camera_lag_s3 \
    --json $O/paired_kept.json
 # lidar_only (clean; a camera error leaves it as it is) against the model with the stage
 L=results/alignment_s100/lidar_only/metrics.json
-$P $L $O/edges.metrics.json --pair clean=clean --pair clean=spatial/graphbev_code --pair clean=temporal/camera_lag_s3 \
+$P $L $O/edges.json --pair clean=clean --pair clean=spatial/graphbev_code --pair clean=temporal/camera_lag_s3 \
    --json $O/paired_lidar_only.json
