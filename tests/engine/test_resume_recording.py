@@ -51,6 +51,9 @@ def _interrupt_after_checkpoint(run_dir: Path, timeout: float = 240) -> int:
         stderr=subprocess.STDOUT,
         text=True,
         env=subprocess_env(),
+        # A pytest-xdist worker ignores SIGINT, and a child inherits that (Python then installs no
+        # KeyboardInterrupt handler): give the run the default disposition, as a shell would.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     t0 = time.monotonic()
     try:
