@@ -57,7 +57,7 @@ from contrastalign.models.align.edges import AlignmentWarning
 from contrastalign.models.align.features import grey
 from contrastalign.models.align.params import apply_correction, correction_between
 from contrastalign.models.align.search import grid_local_maxima, pattern_search
-from contrastalign.models.align.stage import AlignStage, batch_output
+from contrastalign.models.align.stage import EstimatorStage
 from contrastalign.models.align.structure import classify_told
 from contrastalign.models.align.types import AlignFrame, AlignmentEstimate
 
@@ -610,7 +610,7 @@ class _Run:
         return best
 
 
-class ContrastiveAlign(AlignStage):
+class ContrastiveAlign(EstimatorStage):
     """``align=contrastive``: ``ContrastiveAligner`` on every sample (CPU, whatever the device).
 
     The scorer is not a submodule: its weights live in their own file (``align.weights``),
@@ -621,17 +621,4 @@ class ContrastiveAlign(AlignStage):
         **kwargs: ``ContrastiveAligner``'s arguments (the ``align.*`` config keys).
     """
 
-    def __init__(self, run_in_training: bool = False, **kwargs) -> None:
-        super().__init__()
-        self.run_in_training = bool(run_in_training)
-        self.aligner = ContrastiveAligner(**kwargs)
-
-    def estimate(self, frame: AlignFrame) -> AlignmentEstimate:
-        return self.aligner.estimate(frame)
-
-    @torch.no_grad()
-    def forward(self, batch):
-        if not self.active():
-            return batch, None
-        estimates = [self.estimate(AlignFrame.from_batch(batch, i)) for i in range(batch.batch_size)]
-        return batch_output(batch, estimates)
+    aligner_class = ContrastiveAligner

@@ -24,7 +24,7 @@ from torch import nn
 from contrastalign.models.align.edges import EdgeAligner
 from contrastalign.models.align.types import AlignFrame, AlignmentEstimate
 
-__all__ = ["AlignOutput", "AlignStage", "NoAlign", "EdgeAlign"]
+__all__ = ["AlignOutput", "AlignStage", "EstimatorStage", "NoAlign", "EdgeAlign"]
 
 
 @dataclass
@@ -86,18 +86,21 @@ def batch_output(batch, estimates: list[AlignmentEstimate]) -> tuple[object, Ali
     return dataclasses.replace(batch, cam2lidar=cam2lidar), out
 
 
-class EdgeAlign(AlignStage):
-    """``align=edges``: ``EdgeAligner`` on every sample (NumPy, on the CPU whatever the device).
+class EstimatorStage(AlignStage):
+    """A stage that runs a per-frame estimator (``aligner_class``) on every sample of a batch, in
+    NumPy on the CPU whatever the device.
 
     Args:
         run_in_training: also align the training batches (see the module docstring).
-        **kwargs: ``EdgeAligner``'s arguments (its docstring; the ``align.*`` config keys).
+        **kwargs: the estimator's arguments (its docstring; the ``align.*`` config keys).
     """
+
+    aligner_class: type
 
     def __init__(self, run_in_training: bool = False, **kwargs) -> None:
         super().__init__()
         self.run_in_training = bool(run_in_training)
-        self.aligner = EdgeAligner(**kwargs)
+        self.aligner = self.aligner_class(**kwargs)
 
     def estimate(self, frame: AlignFrame) -> AlignmentEstimate:
         return self.aligner.estimate(frame)
@@ -108,3 +111,10 @@ class EdgeAlign(AlignStage):
             return batch, None
         estimates = [self.estimate(AlignFrame.from_batch(batch, i)) for i in range(batch.batch_size)]
         return batch_output(batch, estimates)
+
+
+class EdgeAlign(EstimatorStage):
+    """``align=edges``: ``EdgeAligner`` on every sample (``EstimatorStage``; its arguments are
+    ``run_in_training`` and ``EdgeAligner``'s)."""
+
+    aligner_class = EdgeAligner
