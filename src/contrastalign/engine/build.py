@@ -313,11 +313,13 @@ def build_hooks(
 
     logging = LoggerHook(_make_loggers(cfg, run_dir, resumed)) if info.is_main else None
     hooks: list[Hook] = [logging] if logging is not None else []
+    # LoggingHook before CheckpointHook: the recording flushed with a checkpoint holds that step's
+    # loss, so an interrupt right after the checkpoint loses no step on resume.
+    hooks.append(LoggingHook(int(cfg.trainer.log_every)))
     # EvalHook before CheckpointHook: a checkpoint at an evaluation step holds its best mAP.
     if val_set is not None:
         hooks.append(EvalHook(int(cfg.trainer.eval_every), periodic_eval, ckpt_dir / "best.pt"))
     hooks.append(CheckpointHook(ckpt_dir, int(cfg.trainer.checkpoint_every)))
-    hooks.append(LoggingHook(int(cfg.trainer.log_every)))
     if int(cfg.logger.viz_every) > 0:
         hooks.append(TrainVizHook(int(cfg.logger.viz_every)))
     hooks.append(ProgressHook(disable=not (cfg.trainer.progress and info.is_main)))
