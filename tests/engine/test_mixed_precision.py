@@ -27,9 +27,12 @@ class _Batch:
 
 
 class _Tiny(torch.nn.Module):
+    # Tanh, not ReLU: fp16's rounding of a pre-activation near 0 flips a ReLU, and that unit's
+    # gradients then differ from fp32's by the whole unit (up to 23 % of the largest gradient
+    # over 200 inputs), which no tolerance separates from a scaler bug.
     def __init__(self):
         super().__init__()
-        self.net = torch.nn.Sequential(torch.nn.Linear(8, 32), torch.nn.ReLU(), torch.nn.Linear(32, 4))
+        self.net = torch.nn.Sequential(torch.nn.Linear(8, 32), torch.nn.Tanh(), torch.nn.Linear(32, 4))
 
     def forward(self, batch):
         # The loss itself in fp32 (as the heads' losses are), its gradient flowing into fp16.
@@ -54,7 +57,8 @@ def _grads(t: Trainer) -> list[torch.Tensor]:
 
 @pytest.mark.parametrize("device", DEVICES)
 def test_fp16_step_gives_the_fp32_gradients(device):
-    x = torch.randn(4, 8)
+    # Its own generator: the global one's state depends on which tests ran before in the worker.
+    x = torch.randn(4, 8, generator=torch.Generator().manual_seed(0))
     ref = _trainer(device, None)
     ref.run_step(_Batch(x))
     g32 = _grads(ref)
@@ -73,7 +77,9 @@ def test_fp16_step_gives_the_fp32_gradients(device):
     g16 = _grads(t)
     for a, b in zip(g16, g32):
         assert torch.isfinite(a).all() and a.abs().max() > 0
-        torch.testing.assert_close(a, b, rtol=2e-2, atol=1e-3 * float(b.abs().max()))
+        # fp16's rounding through two layers: at most 0.8 % of the largest gradient over 200
+        # inputs; a scaler that did not unscale, or did not scale, is off by 100 % or more.
+        torch.testing.assert_close(a, b, rtol=2e-2, atol=2e-2 * float(b.abs().max()))
 
 
 @pytest.mark.parametrize("dtype", [None, torch.bfloat16])
