@@ -19,3 +19,7 @@ $P $O/none.json $O/edges.json --pair clean=spatial/graphbev_code --pair clean=te
 L=results/alignment_s100/lidar_only/metrics.json
 $P $L $O/edges.json --pair clean=clean --pair clean=spatial/graphbev_code --pair clean=temporal/camera_lag_s3 \
    --json $O/paired_lidar_only.json
+# another fusion with the stage against concat with the stage (after paired.sh concat)
+if [ "$F" != concat ] && [ -f results/align_detection/concat/edges.json ]; then
+  $P results/align_detection/concat/edges.json $O/edges.json --json $O/paired_concat_edges.json
+fi

@@ -1,0 +1,3 @@
+- seed=0
+- trainer.threads=1
+- trainer.progress=False
