@@ -1,0 +1,4 @@
+- fusion=contrastalign
+- trainer.init_from=/work/runs/s0_pre/0/checkpoints/last.pt
+- trainer.threads=1
+- trainer.progress=False
